@@ -42,6 +42,7 @@ def main(argv: list[str] | None = None) -> None:
     command = tyro.cli(
         Union[tuple(types)] if len(types) > 1 else types[0],  # type: ignore[valid-type]
         args=argv,
+        prog="vsrd",
         description="vsrd: 3D car labels from 2D instance masks of posed videos (VSRD, CVPR 2024).",
     )
     command.run()

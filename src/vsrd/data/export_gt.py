@@ -1,0 +1,69 @@
+"""Per-frame KITTI ground-truth labels from a KITTI-360 sequence (for evaluation).
+
+A frame's labels are the cars that have both a mask in that frame and a 3D box: 2D box = tight
+box of the mask, truncation and occlusion 0 (the paper's protocol: KITTI-360 has neither). The
+moving flag of each line goes into ``moving.json`` beside the label files:
+``{"<label file stem>": [0 or 1 per line]}``.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
+from vsrd.data.sequence import GroundTruth, Sequence
+
+log = logging.getLogger(__name__)
+
+MOVING_FILE = "moving.json"
+
+
+@dataclass(frozen=True)
+class ExportSummary:
+    directory: Path
+    frames: int
+    boxes: int
+    masks_without_box: int
+
+
+def frame_ground_truth(
+    sequence: Sequence, ground_truth: GroundTruth, frame: int
+) -> tuple[list[KittiObject], list[bool], int]:
+    """Labels and moving flags of one frame, and the count of car masks with no 3D box."""
+    instances = sequence.instances(frame)
+    boxes = {box.instance_id: box for box in ground_truth.in_camera(frame, sequence.frame(frame).cam_to_world)}
+    labels, moving, unmatched = [], [], 0
+    for instance_id, instance in instances.items():
+        box = boxes.get(instance_id)
+        if box is None:
+            unmatched += 1
+            continue
+        labels.append(kitti_object_from_box(box.centre, box.size_lhw, box.yaw, instance.box2d))
+        moving.append(box.moving)
+    return labels, moving, unmatched
+
+
+def export_ground_truth(root: str | Path, sequence_name: str, out: str | Path) -> ExportSummary:
+    """Write ``<out>/<sequence>/<frame:010d>.txt`` for every frame and ``moving.json``."""
+    sequence = read_kitti360(root, sequence_name)
+    ground_truth = read_kitti360_ground_truth(root, sequence_name)
+    directory = Path(out) / sequence_name
+    moving_flags: dict[str, list[int]] = {}
+    total_boxes = total_unmatched = 0
+    for frame in tqdm(sequence.frame_indices, desc=f"export-gt {sequence_name}", unit="frame"):
+        labels, moving, unmatched = frame_ground_truth(sequence, ground_truth, frame)
+        stem = f"{frame:010d}"
+        write_kitti_labels(directory / f"{stem}.txt", labels)
+        moving_flags[stem] = [int(flag) for flag in moving]
+        total_boxes += len(labels)
+        total_unmatched += unmatched
+    write_text_atomic(directory / MOVING_FILE, json.dumps(moving_flags, indent=0, sort_keys=True))
+    if total_unmatched:
+        log.info("%s: %d car masks have no 3D box and were left out", sequence_name, total_unmatched)
+    return ExportSummary(directory, len(sequence.frames), total_boxes, total_unmatched)
