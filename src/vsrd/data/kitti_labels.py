@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -135,7 +136,7 @@ def kitti_object_from_box(
     centre: np.ndarray,
     size_lhw: np.ndarray,
     yaw: float,
-    box2d: tuple[float, float, float, float],
+    box2d: Sequence[float],
     score: float | None = None,
     type: str = "Car",
     truncation: float = 0.0,
