@@ -1,0 +1,227 @@
+"""Configuration of multi-view 3D auto-labeling: frozen dataclasses and the named presets.
+
+Every tunable constant of the labeling pipeline lives here; modules receive these objects (or
+plain values taken from them) as explicit arguments. Two presets:
+
+``paper``
+    The released code's values (DESIGN.md, "Auto-labeling: the faithful preset"), unchanged.
+``quick``
+    A tiny configuration for tests and smoke runs: few steps, few samples, small networks.
+
+Conventions translated from the released code (whose box length runs along local z): our box
+local axes are (x, y, z) = (length, height, width) with heading +x (see :mod:`vsrd.conventions`),
+so the released half-size ranges ``[0.75, 1] x [0.75, 1] x [1.5, 2.5]`` (width, height, length)
+become ``((1.5, 2.5), (0.75, 1.0), (0.75, 1.0))`` here, the initial size 1.75 x 1.75 x 4.0
+becomes (l, h, w) = (4.0, 1.75, 1.75), and the released initial yaw 0 (length along the optical
+axis) becomes yaw = -pi/2 (heading along camera +z).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+from vsrd.conventions import CAR
+
+_CAMERA_HEIGHT = 1.55
+"""Typical camera height above the road in metres (centre of the released y range)."""
+_HALF_CAR_HEIGHT = 0.875
+"""Half of the typical car height in metres."""
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """Which instances are labeled and which frames supervise them."""
+
+    class_name: str = CAR
+    """Instance class that is labeled."""
+    min_mask_area: int = 128
+    """Smallest refined mask area (pixels) of an instance that counts as visible in a frame."""
+    min_box_side: float = 16.0
+    """Smallest side (pixels) of the refined mask's tight 2D box for the instance to count."""
+    covisibility: float = 0.5
+    """eta: a source frame must show at least this fraction of the target's instances."""
+    num_sources: int = 16
+    """Source frames per target (spread evenly over the co-visibility window); fewer = skip."""
+
+
+@dataclass(frozen=True)
+class RayConfig:
+    """Mask-guided ray sampling (supplementary, "Ray sampling")."""
+
+    soft_mask_temperature: float = 10.0
+    """tau (pixels) of the soft mask ``sigmoid(-sdf_polygon / tau)`` used to draw rays."""
+    rays_per_step: int = 1000
+    """Rays drawn per optimisation step, over all views together."""
+    silhouette_targets: Literal["soft", "hard"] = "soft"
+    """Per-ray silhouette targets: the per-instance soft masks (DESIGN.md) or the binary masks."""
+
+
+@dataclass(frozen=True)
+class BoxConfig:
+    """Box parameterisation in the target's gravity-aligned frame (metres, radians)."""
+
+    location_range: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = (
+        (-50.0, 50.0),
+        (_CAMERA_HEIGHT - _HALF_CAR_HEIGHT - 5.0, _CAMERA_HEIGHT - _HALF_CAR_HEIGHT + 5.0),
+        (0.0, 100.0),
+    )
+    """(lo, hi) of the box centre along aligned x, y (down), z (forward)."""
+    half_size_range: tuple[tuple[float, float], tuple[float, float], tuple[float, float]] = (
+        (1.5, 2.5),
+        (0.75, 1.0),
+        (0.75, 1.0),
+    )
+    """(lo, hi) of the half-size along local x (length/2), y (height/2), z (width/2)."""
+    initial_location: tuple[float, float, float] = (0.0, _CAMERA_HEIGHT - _HALF_CAR_HEIGHT, 50.0)
+    """Initial centre of every box (aligned frame)."""
+    initial_size: tuple[float, float, float] = (4.0, 1.75, 1.75)
+    """Initial (length, height, width) of every box."""
+    initial_yaw: float = -math.pi / 2
+    """Initial yaw of every box: heading along the optical axis (the released code's yaw 0)."""
+
+
+@dataclass(frozen=True)
+class ResidualConfig:
+    """Residual distance field (hypernetwork-generated per-instance MLP)."""
+
+    embedding_dim: int = 256
+    """Size of each instance embedding."""
+    hidden_dim: int = 256
+    """Width of the hypernetwork's hidden layers."""
+    hidden_layers: int = 4
+    """Hidden layers of the hypernetwork."""
+    field_hidden_dim: int = 16
+    """Width of the generated per-instance MLP."""
+    field_hidden_layers: int = 4
+    """Hidden layers of the generated per-instance MLP."""
+    octaves: int = 8
+    """Octaves of the sinusoidal encoding of the box-local point."""
+    distance_scale: float = 100.0
+    """Box-local points are divided by this (metres) before encoding."""
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """NeuS-style volumetric silhouette rendering along each ray (metres)."""
+
+    near: float = 0.0
+    """Start of the sampled ray segment."""
+    far: float = 100.0
+    """End of the sampled ray segment."""
+    coarse_samples: int = 100
+    """Stratified coarse samples per ray (no gradient)."""
+    fine_samples: int = 100
+    """Fine samples per ray drawn by inverse CDF from the coarse weights."""
+    std_start: float = 1.0
+    """NeuS standard deviation (metres) at step 0; cosine-annealed to ``std_end``."""
+    std_end: float = 0.1
+    """NeuS standard deviation at the last step."""
+    temperature_start: float = 1.0
+    """Soft-union temperature (metres) at step 0; cosine-annealed to ``temperature_end``."""
+    temperature_end: float = 0.1
+    """Soft-union temperature at the last step."""
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Loss weights (paper: alpha, beta, lambda_proj, lambda_slh, lambda_reg)."""
+
+    projection_weight: float = 1.0
+    """lambda_proj: multi-view projection loss."""
+    huber_weight: float = 1.0
+    """alpha: smooth-L1 (pixels) part of the projection loss."""
+    diou_weight: float = 0.1
+    """beta: 1 - DIoU part of the projection loss."""
+    silhouette_weight: float = 1.0
+    """lambda_slh: multi-view silhouette BCE."""
+    eikonal_weight: float = 0.01
+    """lambda_reg: eikonal regularisation of the instance SDFs (after the warm-up)."""
+    use_silhouette: bool = True
+    """Ablation switch: render silhouettes and add the silhouette loss."""
+    use_residual: bool = True
+    """Ablation switch: add the residual distance field (after the warm-up)."""
+
+
+@dataclass(frozen=True)
+class OptimConfig:
+    """Adam with exponential learning-rate decay, warm-up and logging."""
+
+    steps: int = 3000
+    """Optimisation steps per target."""
+    box_lr: float = 1e-2
+    """Initial learning rate of the box parameters."""
+    embedding_lr: float = 1e-3
+    """Initial learning rate of the instance embeddings."""
+    hypernetwork_lr: float = 1e-4
+    """Initial learning rate of the hypernetwork."""
+    final_lr_factor: float = 0.01
+    """Each learning rate decays exponentially to this fraction of itself over ``steps``."""
+    warmup_steps: int = 1000
+    """Steps with boxes only; the residual field and eikonal loss start after them."""
+    log_every: int = 50
+    """Record the losses every this many steps (and at the last step)."""
+    projection_near: float = 0.1
+    """Near plane (metres) at which box edges are clipped before projecting."""
+    seed: int = 0
+    """Seed of the network initialisation and of the ray sampling."""
+
+
+@dataclass(frozen=True)
+class AutolabelConfig:
+    """Everything that determines a labeling run."""
+
+    preset: str = "paper"
+    """Name of the preset these values came from (recorded with the outputs)."""
+    targets: TargetConfig = field(default_factory=TargetConfig)
+    rays: RayConfig = field(default_factory=RayConfig)
+    boxes: BoxConfig = field(default_factory=BoxConfig)
+    residual: ResidualConfig = field(default_factory=ResidualConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+    losses: LossConfig = field(default_factory=LossConfig)
+    optim: OptimConfig = field(default_factory=OptimConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The resolved configuration as plain JSON-able values."""
+        return dataclasses.asdict(self)
+
+    def with_steps(self, steps: int) -> "AutolabelConfig":
+        """The same configuration with another step count; the warm-up keeps its share."""
+        if steps < 1:
+            raise ValueError(f"steps must be >= 1, got {steps}")
+        share = self.optim.warmup_steps / self.optim.steps
+        optim = dataclasses.replace(
+            self.optim, steps=steps, warmup_steps=int(round(share * steps))
+        )
+        return dataclasses.replace(self, optim=optim)
+
+
+def paper_preset() -> AutolabelConfig:
+    """The released code's values (DESIGN.md), unchanged."""
+    return AutolabelConfig(preset="paper")
+
+
+def quick_preset() -> AutolabelConfig:
+    """Tiny and fast, for tests and smoke runs; not meant for label quality."""
+    return AutolabelConfig(
+        preset="quick",
+        targets=TargetConfig(num_sources=4),
+        rays=RayConfig(rays_per_step=128),
+        residual=ResidualConfig(embedding_dim=16, hidden_dim=16, hidden_layers=1, octaves=4),
+        render=RenderConfig(coarse_samples=24, fine_samples=16),
+        optim=OptimConfig(steps=40, warmup_steps=20, log_every=10),
+    )
+
+
+PRESETS = {"paper": paper_preset, "quick": quick_preset}
+"""Named presets, by the name the CLI accepts."""
+
+
+def preset(name: str) -> AutolabelConfig:
+    """A named preset; raises ``ValueError`` listing the names for an unknown one."""
+    try:
+        return PRESETS[name]()
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}") from None

@@ -1,0 +1,100 @@
+"""Target selection: mask refinement, thresholds, grouping, co-visibility window, spreading."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vsrd.autolabel.config import TargetConfig
+from vsrd.autolabel.targets import (
+    covisibility_window,
+    find_targets,
+    group_frames,
+    is_large_enough,
+    middle,
+    refine_mask,
+    spread_evenly,
+    tight_box,
+)
+from vsrd.data.sequence import Instance
+
+
+def test_refine_mask_keeps_largest_component_and_fills_holes():
+    mask = np.zeros((40, 40), bool)
+    mask[5:25, 5:25] = True
+    mask[10:15, 10:15] = False  # a hole
+    mask[30:33, 30:33] = True  # a speck
+    refined = refine_mask(mask)
+    assert refined[12, 12], "hole must be filled"
+    assert not refined[31, 31], "smaller component must be dropped"
+    assert refined.sum() == 20 * 20
+
+
+def test_refine_mask_of_empty_mask_is_empty():
+    assert not refine_mask(np.zeros((8, 8), bool)).any()
+
+
+def test_tight_box_uses_pixel_centres():
+    mask = np.zeros((10, 12), bool)
+    mask[2:5, 3:9] = True
+    assert tight_box(mask) == (3.0, 2.0, 8.0, 4.0)
+    assert tight_box(np.zeros((3, 3), bool)) is None
+
+
+@pytest.mark.parametrize(
+    ("height", "width", "expected"),
+    [(16, 16, True), (15, 40, False), (40, 15, False), (11, 11, False)],
+)
+def test_size_thresholds(height, width, expected):
+    mask = np.zeros((64, 64), bool)
+    mask[:height, :width] = True
+    instance = Instance(1, "Car", mask, tight_box(mask))
+    # 16 x 16 = 256 >= 128 px; 11 x 11 = 121 < 128 fails on area alone.
+    assert is_large_enough(instance, TargetConfig()) is expected
+
+
+def test_group_frames_splits_runs_and_drops_empty_frames():
+    ids = {0: (1,), 1: (1,), 2: (), 3: (1, 2), 4: (1, 2), 5: (1, 2), 6: (1,)}
+    assert group_frames(ids) == [(0, 1), (3, 4, 5), (6,)]
+    assert middle((3, 4, 5)) == 4
+    assert middle((0, 1)) == 0
+
+
+def test_covisibility_window_stops_at_first_frame_below_eta():
+    # target 5 sees (1, 2); frame 8 sees nothing of it, so the forward walk stops at 7 even though
+    # frame 9 would qualify again; backward walk stops at frame 1 (sees 1 of 2 = 0.5 -> kept) and 0.
+    ids = {0: (3,), 1: (2, 7), 2: (1,), 3: (1, 2), 4: (1, 2), 5: (1, 2), 6: (2,), 7: (1, 2),
+           8: (4,), 9: (1, 2)}
+    assert covisibility_window(ids, 5, 0.5) == [1, 2, 3, 4, 6, 7]
+    assert covisibility_window(ids, 5, 1.0) == [3, 4]
+
+
+def test_spread_evenly_takes_chunk_middles():
+    assert spread_evenly(list(range(10)), 3) == [1, 5, 8]
+    assert spread_evenly(list(range(16)), 16) == list(range(16))
+    frames = list(range(100, 148))
+    picked = spread_evenly(frames, 16)
+    assert len(picked) == 16 and picked == sorted(set(picked))
+    assert picked[0] == 101 and picked[-1] == 146
+    with pytest.raises(ValueError):
+        spread_evenly([1, 2], 3)
+
+
+def test_find_targets_needs_enough_sources():
+    ids = {frame: (7,) for frame in range(30)}
+    ids.update({frame: (7, 8) for frame in range(30, 35)})
+    config = TargetConfig(num_sources=16)
+    targets, skipped = find_targets(ids, config, "seq")
+    # Group (0..29): target 14, window = the 34 other frames (all show 7; (7, 8) sees 1/1).
+    # Group (30..34): target 32, 2 ids; frames 0..29 show 1/2 = 0.5 >= eta, so the window is all.
+    assert [t.target_frame for t in targets] == [14, 32]
+    first = targets[0]
+    assert first.group_frames == tuple(range(30))
+    assert len(first.source_frames) == 16 and 14 not in first.source_frames
+    assert first.view_frames[0] == 14
+    assert first.instance_ids == (7,)
+    assert skipped == []
+    strict = TargetConfig(num_sources=16, covisibility=1.0)
+    targets, skipped = find_targets(ids, strict, "seq")
+    assert [t.target_frame for t in targets] == [14]
+    assert skipped[0].target_frame == 32 and "4 co-visible" in skipped[0].reason
