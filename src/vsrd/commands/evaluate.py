@@ -1,0 +1,51 @@
+"""``vsrd evaluate``: KITTI-style AP of prediction label files against ground-truth label files."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Literal
+
+from vsrd.data.kitti_labels import write_text_atomic
+from vsrd.evaluation import EvaluationConfig, evaluate_directories, format_table
+
+
+@dataclass(frozen=True)
+class Evaluate:
+    """AP (R40 and R11) of Car for 3D, BEV and 2D overlaps 0.7 / 0.5 / 0.3, Easy / Moderate / Hard.
+
+    Files pair by relative path (numeric stems compared as numbers, so 000012.txt pairs with
+    0000000012.txt). A GT file without a prediction file has no detections; a prediction file
+    without GT is an error.
+    """
+
+    gt: Path
+    """Ground-truth label folder (e.g. written by ``vsrd export-gt``); subfolders allowed."""
+    pred: Path
+    """Prediction label folder (16 columns: the 16th is the score), same layout as --gt."""
+    json: Path | None = None
+    """Write the results here as JSON (AP in percent)."""
+    min_frame_confidence: float | None = None
+    """Keep only frames whose mean prediction score is at least this (the paper reports 0.0 and
+    0.8); frames without predictions count as mean 0. Default: every frame."""
+    objects: Literal["all", "static", "moving"] = "all"
+    """Evaluate only static or only moving GT (flags from moving.json beside the GT files); the
+    other kind is ignored (matched predictions are neither true nor false positives)."""
+    metric_set: Literal["all", "r40", "r11"] = "all"
+    """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
+
+    def run(self) -> None:
+        recall_sets = {"all": ("AP40", "AP11"), "r40": ("AP40",), "r11": ("AP11",)}
+        config = replace(EvaluationConfig(), recall_sets=recall_sets[self.metric_set])
+        results = evaluate_directories(
+            self.gt,
+            self.pred,
+            objects=self.objects,
+            min_frame_confidence=self.min_frame_confidence,
+            config=config,
+        )
+        print(format_table(results))
+        if self.json is not None:
+            write_text_atomic(self.json, json.dumps(results, indent=2) + "\n")
+            print(f"wrote {self.json}")
