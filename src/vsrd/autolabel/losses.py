@@ -1,0 +1,108 @@
+"""Losses of the auto-labeler (paper Sec. 3.1.6) and the Hungarian matching they rely on.
+
+2D boxes are ``(x1, y1, x2, y2)`` in pixels with ``x2 >= x1``, ``y2 >= y1``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+from jaxtyping import Bool, Float, Int
+from scipy.optimize import linear_sum_assignment
+from torch import Tensor
+
+BOX_EPSILON = 1e-9
+"""Guards the divisions of IoU and DIoU (square pixels)."""
+
+PROBABILITY_CLAMP = 1e-6
+"""Rendered labels are clamped to [eps, 1 - eps] before the BCE (as the released code)."""
+
+
+def _area(boxes: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
+    return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
+
+
+def _intersection(a: Float[Tensor, "*b 4"], b: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
+    low = torch.maximum(a[..., :2], b[..., :2])
+    high = torch.minimum(a[..., 2:], b[..., 2:])
+    extent = (high - low).clamp(min=0)
+    return extent[..., 0] * extent[..., 1]
+
+
+def box_iou(a: Float[Tensor, "*b 4"], b: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
+    """Intersection over union of axis-aligned boxes, in [0, 1] (0 for two empty boxes).
+
+    Example:
+        >>> box_iou(torch.tensor([0.0, 0.0, 2.0, 2.0]), torch.tensor([1.0, 0.0, 3.0, 2.0]))
+        tensor(0.3333)
+    """
+    intersection = _intersection(a, b)
+    union = _area(a) + _area(b) - intersection
+    return intersection / (union + BOX_EPSILON)
+
+
+def box_diou(a: Float[Tensor, "*b 4"], b: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
+    """Distance-IoU (Zheng et al. 2020): ``IoU - rho^2 / c^2`` with ``rho`` the distance of the
+    box centres and ``c`` the diagonal of the smallest box enclosing both; in [-1, 1].
+
+    Example:
+        >>> box_diou(torch.tensor([0.0, 0.0, 1.0, 1.0]), torch.tensor([2.0, 0.0, 3.0, 1.0]))
+        tensor(-0.4000)
+    """
+    centre_a = (a[..., :2] + a[..., 2:]) / 2
+    centre_b = (b[..., :2] + b[..., 2:]) / 2
+    centre_distance = ((centre_a - centre_b) ** 2).sum(dim=-1)
+    enclosing = torch.maximum(a[..., 2:], b[..., 2:]) - torch.minimum(a[..., :2], b[..., :2])
+    diagonal = (enclosing**2).sum(dim=-1)
+    return box_iou(a, b) - centre_distance / (diagonal + BOX_EPSILON)
+
+
+def projection_loss(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    visible: Bool[Tensor, "V N"],
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, ""]:
+    """Multi-view projection loss: ``huber_weight * smooth_l1(projected, mask box)`` (beta 1 px,
+    mean over the 4 coordinates) ``+ diou_weight * (1 - DIoU)``, averaged over the visible
+    (view, instance) pairs; ``mask_boxes[v, n]`` is the box matched to instance ``n``.
+
+    Returns 0 (still attached to ``projected``) when nothing is visible.
+
+    Example:
+        >>> box = torch.tensor([[[0.0, 0.0, 10.0, 10.0]]])
+        >>> float(projection_loss(box, box, torch.tensor([[True]])))
+        0.0
+    """
+    huber = torch.nn.functional.smooth_l1_loss(projected, mask_boxes, reduction="none", beta=1.0)
+    per_pair = huber_weight * huber.mean(dim=-1) + diou_weight * (1 - box_diou(projected, mask_boxes))
+    weights = visible.to(per_pair.dtype)
+    return (per_pair * weights).sum() / weights.sum().clamp(min=1.0)
+
+
+def silhouette_loss(
+    rendered: Float[Tensor, "R N"], targets: Float[Tensor, "R N"]
+) -> Float[Tensor, ""]:
+    """Binary cross entropy between rendered soft instance labels and the soft target masks at
+    the sampled pixels, mean over rays and instances (rendered clamped to ``[eps, 1 - eps]``)."""
+    clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
+    return torch.nn.functional.binary_cross_entropy(clamped, targets)
+
+
+def hungarian_match(cost: Float[Tensor, "N M"]) -> tuple[Int[Tensor, " K"], Int[Tensor, " K"]]:
+    """Minimum-cost assignment (scipy's ``linear_sum_assignment``); ``K = min(N, M)`` pairs,
+    rows sorted. Raises ``ValueError`` on NaN or infinite costs.
+
+    Example:
+        >>> hungarian_match(torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
+        (tensor([0, 1]), tensor([1, 0]))
+    """
+    values = cost.detach().cpu().double().numpy()
+    if not np.isfinite(values).all():
+        raise ValueError("matching cost contains NaN or infinite values")
+    rows, cols = linear_sum_assignment(values)
+    return (
+        torch.as_tensor(rows, dtype=torch.long, device=cost.device),
+        torch.as_tensor(cols, dtype=torch.long, device=cost.device),
+    )

@@ -1,0 +1,207 @@
+"""The instance-aware silhouette scene of one target: boxes + residual field -> rendered soft
+instance labels (paper Sec. 3.1.5, NeuS rendering with hierarchical sampling).
+
+Frame: the target's gravity-aligned frame; metres. Rays come in that frame with unit directions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from jaxtyping import Float
+from torch import Tensor, nn
+
+from vsrd.autolabel import rendering
+from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField, cuboid_sdf
+
+
+@dataclass
+class SceneRender:
+    """What one render call returns (``R`` rays, ``N`` instances)."""
+
+    labels: Float[Tensor, "R N"]
+    """Rendered soft instance labels ``sum_i w_i s_n(p_i)``; sum over N equals opacity <= 1."""
+    opacity: Float[Tensor, " R"]
+    """Sum of the rendering weights per ray, in [0, 1]."""
+    eikonal: Float[Tensor, ""]
+    """Mean ``(|grad f| - 1)^2`` of the scene SDF at the rendered samples (0 if disabled)."""
+
+
+def soft_union(
+    instance_sdf: Float[Tensor, "*b N"], temperature: float
+) -> tuple[Float[Tensor, "*b"], Float[Tensor, "*b N"]]:
+    """Soft union of instance SDFs: weights ``s = softmin(f / T)`` over instances (the per-point
+    instance label of the paper's ``s(p)``) and the scene SDF ``sum_n s_n f_n`` (the released
+    code's soft union; it tends to ``min_n f_n`` as ``T -> 0``).
+
+    Example:
+        >>> sdf, labels = soft_union(torch.tensor([0.0, 10.0]), 0.1)
+        >>> round(float(sdf), 4), labels.argmax().item()
+        (0.0, 0)
+    """
+    labels = torch.softmax(-instance_sdf / temperature, dim=-1)
+    return (labels * instance_sdf).sum(dim=-1), labels
+
+
+def hard_union(
+    instance_sdf: Float[Tensor, "*b N"], temperature: float
+) -> tuple[Float[Tensor, "*b"], Float[Tensor, "*b N"]]:
+    """Union as the exact ``min_n f_n`` (the paper's equation), labels still ``softmin(f / T)``."""
+    labels = torch.softmax(-instance_sdf / temperature, dim=-1)
+    return instance_sdf.min(dim=-1).values, labels
+
+
+class SilhouetteScene(nn.Module):
+    """The boxes of one target and (optionally) their residual distance field.
+
+    Instance SDF ``f_n = cuboid_n + R_n`` (``R_n`` only when ``use_residual``: the paper switches
+    the RDF on after a warm-up); scene SDF = union over instances (soft by default).
+    """
+
+    def __init__(self, boxes: BoxParameters, residual: ResidualDistanceField | None) -> None:
+        super().__init__()
+        if residual is not None and residual.embeddings.shape[0] != boxes.num_boxes:
+            raise ValueError(
+                f"residual field has {residual.embeddings.shape[0]} instances, boxes {boxes.num_boxes}"
+            )
+        self.boxes = boxes
+        self.residual = residual
+
+    def instance_sdf(
+        self,
+        points: Float[Tensor, "*b 3"],
+        use_residual: bool,
+        residual_margin: float | None = None,
+    ) -> Float[Tensor, "*b N"]:
+        """Signed distance (metres) of every point to every instance; target aligned frame.
+
+        ``residual_margin`` (metres): if given, the residual is evaluated only where the cuboid
+        SDF is below it and taken as 0 farther out (an approximation: there ``f >= margin``, so
+        the NeuS alpha is near 0 anyway). None = exact everywhere.
+        """
+        if use_residual and self.residual is None:
+            raise ValueError("use_residual=True but the scene has no residual field")
+        batch_shape = points.shape[:-1]
+        flat = points.reshape(-1, 3)
+        local = self.boxes.to_local(flat)
+        half_size = self.boxes.decode_half_size()[:, None, :]
+        distances = cuboid_sdf(local, half_size.expand_as(local))
+        if use_residual and residual_margin is None:
+            distances = distances + self.residual(local)
+        elif use_residual:
+            near_box = distances.detach() < residual_margin
+            distances = distances + self.residual.forward_masked(local, near_box)
+        return distances.transpose(0, 1).reshape(*batch_shape, self.boxes.num_boxes)
+
+    def render(
+        self,
+        origins: Float[Tensor, "R 3"],
+        directions: Float[Tensor, "R 3"],
+        *,
+        near: float,
+        far: float,
+        coarse_samples: int,
+        fine_samples: int,
+        std: float,
+        temperature: float,
+        use_residual: bool,
+        eikonal: bool,
+        cos_anneal_ratio: float = 1.0,
+        soft: bool = True,
+        residual_margin: float | None = None,
+        perturb: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> SceneRender:
+        """Render soft instance labels along rays (NeuS with hierarchical sampling).
+
+        1. ``coarse_samples`` stratified distances in ``[near, far]``; without gradients, the
+           scene SDF there gives per-section alphas from the SDF at both ends, hence weights.
+        2. ``fine_samples`` more distances by inverse-CDF sampling of those weights.
+        3. On the sorted union of both, with gradients: the SDF and its gradient at every section
+           midpoint; the section-end SDF estimates with the cos-anneal trick
+           (``cos_anneal_ratio``); NeuS alpha with ``Phi = sigmoid(f / std)``; weights
+           ``T alpha``; labels ``sum w s(p)`` with ``s = softmin(f / temperature)``.
+
+        Args:
+            origins: ray origins, target aligned frame, metres.
+            directions: unit ray directions, same frame.
+            near, far: ray distance range, metres.
+            std: NeuS standard deviation ``s``, metres.
+            temperature: soft-union temperature ``T``, metres.
+            use_residual: add the residual distance field to the cuboid SDFs.
+            eikonal: compute the eikonal term (else it is 0).
+            cos_anneal_ratio: NeuS's ratio, 0 -> 1 over the optimisation in the released code.
+            soft: soft union (released code) or exact min (paper) for the scene SDF.
+            residual_margin: evaluate the residual only within this cuboid distance (metres);
+                None = everywhere (exact, slow). See :meth:`instance_sdf`.
+            perturb: jitter the coarse samples.
+            generator: random source of the jitter and of the fine samples.
+        """
+        union = soft_union if soft else hard_union
+        num_rays = origins.shape[0]
+        coarse = rendering.stratified_samples(
+            num_rays, coarse_samples, near, far,
+            perturb=perturb, generator=generator, dtype=origins.dtype, device=origins.device,
+        )
+        with torch.no_grad():
+            coarse_points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
+            coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
+            coarse_sdf, _ = union(coarse_instance_sdf, temperature)
+            coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
+            coarse_weights = rendering.weights_from_alpha(coarse_alpha)
+            fine = rendering.sample_pdf(
+                coarse, coarse_weights, fine_samples, deterministic=not perturb, generator=generator
+            )
+            distances = torch.cat([coarse, fine], dim=-1).sort(dim=-1).values
+        return self.render_sections(
+            origins, directions, distances,
+            std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
+            cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
+        )
+
+    def render_sections(
+        self,
+        origins: Float[Tensor, "R 3"],
+        directions: Float[Tensor, "R 3"],
+        distances: Float[Tensor, "R S"],
+        *,
+        std: float,
+        temperature: float,
+        use_residual: bool,
+        eikonal: bool,
+        cos_anneal_ratio: float = 1.0,
+        soft: bool = True,
+        residual_margin: float | None = None,
+    ) -> SceneRender:
+        """The differentiable part of :meth:`render`: render at given sorted sample distances
+        (metres, no gradient through them), one section between each consecutive pair.
+
+        The SDF is evaluated at section midpoints; its gradient there (autograd, with a graph
+        when gradients are enabled) gives the cosine of the cos-anneal trick and the eikonal term.
+        """
+        union = soft_union if soft else hard_union
+        distances = distances.detach()
+        deltas = distances[:, 1:] - distances[:, :-1]
+        midpoints = (distances[:, 1:] + distances[:, :-1]) / 2
+        building_graph = torch.is_grad_enabled()
+        with torch.enable_grad():
+            points = origins[:, None, :] + midpoints[..., None] * directions[:, None, :]
+            points = points.detach().requires_grad_(True)
+            instance_sdf = self.instance_sdf(points, use_residual, residual_margin)
+            scene_sdf, labels = union(instance_sdf, temperature)
+            (gradient,) = torch.autograd.grad(
+                scene_sdf.sum(), points, create_graph=building_graph
+            )
+        cosine = (gradient * directions[:, None, :]).sum(dim=-1)
+        start_sdf, end_sdf = rendering.section_sdf_estimates(
+            scene_sdf, cosine, deltas, cos_anneal_ratio
+        )
+        alpha = rendering.neus_alpha(start_sdf, end_sdf, std)
+        weights = rendering.weights_from_alpha(alpha)
+        rendered = rendering.composite(weights, labels)
+        if eikonal:
+            eikonal_term = ((gradient.norm(dim=-1) - 1.0) ** 2).mean()
+        else:
+            eikonal_term = torch.zeros((), dtype=origins.dtype, device=origins.device)
+        return SceneRender(labels=rendered, opacity=weights.sum(dim=-1), eikonal=eikonal_term)
