@@ -1,0 +1,235 @@
+"""Configuration of the monocular 3D detector: every tunable constant lives here.
+
+Sizes follow the project's convention: (length, height, width) along the box's local (x, y, z),
+metres. Pixel lengths refer to the network input image unless a docstring says otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import Any
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """The network: a small ResNet with an upsampling neck and CenterNet-style heads."""
+
+    stem_channels: int = 32
+    """Channels of the stride-2 stem convolution."""
+    stage_channels: tuple[int, ...] = (32, 64, 128, 256)
+    """Channels of the residual stages at strides 4, 8, 16, 32 (the backbone's width)."""
+    blocks_per_stage: int = 2
+    """Residual basic blocks in each stage."""
+    neck_channels: int = 64
+    """Channels of the stride-4 feature map the heads read."""
+    head_channels: int = 64
+    """Hidden channels of each head (3x3 conv + ReLU, then 1x1 conv)."""
+    group_norm_groups: int = 8
+    """Groups of GroupNorm (independent of batch size, so eval equals train behaviour)."""
+    orientation_bins: int = 4
+    """Multibin orientation: bins of the observation angle alpha, centred at k * 2 pi / bins."""
+    size_min: tuple[float, float, float] = (3.0, 1.5, 1.5)
+    """Smallest car (length, height, width), metres; the paper's d_min = [1.5, 1.5, 3.0]."""
+    size_max: tuple[float, float, float] = (5.0, 2.0, 2.0)
+    """Largest car (length, height, width), metres; the paper's d_max = [2.0, 2.0, 5.0]."""
+    reference_focal: float = 500.0
+    """Depth is predicted as ``z * reference_focal / fx``, so resizing and other cameras keep the
+    link between apparent size and depth (pixels)."""
+    initial_depth: float = 20.0
+    """Depth the depth head starts at (metres at the reference focal length)."""
+    heatmap_prior: float = 0.01
+    """Initial heatmap probability (bias of the heatmap head = logit of this)."""
+
+    @classmethod
+    def tiny(cls) -> ModelConfig:
+        """A very small network for tests and quick checks."""
+        return cls(
+            stem_channels=8,
+            stage_channels=(8, 16, 16, 32),
+            blocks_per_stage=1,
+            neck_channels=16,
+            head_channels=16,
+            group_norm_groups=4,
+        )
+
+    @classmethod
+    def small(cls) -> ModelConfig:
+        """The CPU benchmark's network."""
+        return cls(
+            stem_channels=16,
+            stage_channels=(16, 32, 64, 128),
+            blocks_per_stage=1,
+            neck_channels=32,
+            head_channels=32,
+        )
+
+
+OUTPUT_STRIDE = 4
+"""Ratio of input pixels to heatmap cells (fixed by the architecture: stem /2, first stage /2)."""
+
+
+@dataclass(frozen=True)
+class TargetConfig:
+    """How labels become training targets on the stride-4 grid."""
+
+    max_objects: int = 48
+    """Objects per image kept as targets (the rest are dropped, nearest first kept)."""
+    heatmap_sigma_scale: float = 0.15
+    """Gaussian sigma of a heatmap peak = this times sqrt(w * h) of the 2D box, in cells."""
+    heatmap_sigma_min: float = 0.8
+    """Smallest heatmap sigma, in cells."""
+    near: float = 0.5
+    """Objects whose centre is closer than this depth (metres) are not used."""
+    min_box_side: float = 2.0
+    """Objects whose 2D box (input pixels) is smaller than this on a side are not used."""
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    """Weights of the loss terms. Every regression term is multiplied per instance by the
+    label's confidence (when confidence weighting is on); the heatmap loss never is."""
+
+    heatmap: float = 1.0
+    """Weight of the penalty-reduced focal loss on the centre heatmap."""
+    focal_alpha: float = 2.0
+    """Focal exponent on (1 - p) for positives and p for negatives."""
+    focal_beta: float = 4.0
+    """Penalty reduction exponent on (1 - gaussian) for negatives near a peak."""
+    box: float = 1.0
+    """Weight of the MonoDIS disentangled corner loss (dimensions, location, orientation)."""
+    huber_delta: float = 1.0
+    """Huber transition of the corner loss, metres."""
+    depth: float = 1.0
+    """Weight of the Laplacian loss on log depth with learned uncertainty."""
+    offset: float = 1.0
+    """Weight of the L1 loss on the sub-cell offset of the projected 3D centre (cells)."""
+    box2d: float = 0.1
+    """Weight of the L1 loss on the signed 2D box edge distances (cells)."""
+    orientation_bin: float = 1.0
+    """Weight of the cross entropy on the orientation bin."""
+    orientation_residual: float = 1.0
+    """Weight of the L1 loss on (sin, cos) of the angle residual within the true bin."""
+    confidence: float = 1.0
+    """Weight of the self-supervised confidence BCE towards exp(-L_box)."""
+    weight_confidence_loss_by_label: bool = False
+    """Also weight the confidence-head loss by label confidence (the paper weights only the
+    regression loss, so off by default)."""
+
+
+@dataclass(frozen=True)
+class AugmentConfig:
+    """Training augmentation; every step updates the intrinsics so the 3D labels stay exact."""
+
+    scale_jitter: float = 0.15
+    """The image is resized by ``image_scale * U(1 - j, 1 + j)``."""
+    shift_jitter: float = 0.1
+    """The crop window moves by up to this fraction of the crop size."""
+    flip_probability: float = 0.5
+    """Probability of a horizontal flip (mirrors the scene: x -> -x, yaw -> pi - yaw)."""
+
+
+@dataclass(frozen=True)
+class InputConfig:
+    """How images become network inputs (shared by training and inference)."""
+
+    image_scale: float = 1.0
+    """Images are resized by this factor (0.5 = half resolution), then padded to a multiple of
+    :data:`SIZE_MULTIPLE`."""
+    mean: tuple[float, float, float] = (0.485, 0.456, 0.406)
+    """RGB mean subtracted from images in [0, 1]."""
+    std: tuple[float, float, float] = (0.229, 0.224, 0.225)
+    """RGB standard deviation images in [0, 1] are divided by."""
+
+
+SIZE_MULTIPLE = 32
+"""Network inputs are padded to a multiple of the backbone's total stride."""
+
+
+@dataclass(frozen=True)
+class DecodeConfig:
+    """Turning network outputs into detections."""
+
+    max_detections: int = 50
+    """Heatmap peaks kept per image."""
+    score_threshold: float = 0.05
+    """Detections whose final score (centre score x confidence) is below this are dropped."""
+    peak_kernel: int = 3
+    """Size of the max-pool window that keeps local heatmap maxima."""
+    use_confidence: bool = True
+    """Multiply the centre score by the confidence head (MonoDIS); off = centre score only."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation and bookkeeping of a training run."""
+
+    steps: int = 20000
+    """Optimiser steps."""
+    batch_size: int = 8
+    """Images per step per process."""
+    learning_rate: float = 1e-3
+    """Peak AdamW learning rate."""
+    weight_decay: float = 1e-4
+    """AdamW weight decay."""
+    warmup_steps: int = 500
+    """Linear warm-up steps before the cosine decay."""
+    final_lr_fraction: float = 0.01
+    """The cosine decay ends at this fraction of the peak learning rate."""
+    gradient_clip: float = 10.0
+    """Global gradient-norm clip (0 = none)."""
+    confidence_weighting: bool = True
+    """Multiply each instance's regression loss by its label confidence (paper, Eq. 7)."""
+    fraction: float = 1.0
+    """Train on this deterministic fraction of the labelled frames (semi-supervised Table 5)."""
+    fraction_seed: int = 0
+    """Seed of the deterministic frame subset."""
+    seed: int = 0
+    """Seed of weights, augmentation and shuffling."""
+    workers: int = 2
+    """DataLoader worker processes (0 = load in the main process)."""
+    log_every: int = 20
+    """Steps between rows of the CSV scalar log."""
+    checkpoint_every: int = 1000
+    """Steps between checkpoints (one is always written at the end)."""
+    mixed_precision: bool = True
+    """Use bfloat16 autocast on a GPU (ignored on CPU)."""
+    progress: bool = True
+    """Show a progress bar (rank 0 only)."""
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Everything a checkpoint needs to rebuild and run the detector."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    input: InputConfig = field(default_factory=InputConfig)
+    targets: TargetConfig = field(default_factory=TargetConfig)
+    loss: LossConfig = field(default_factory=LossConfig)
+    augment: AugmentConfig = field(default_factory=AugmentConfig)
+    decode: DecodeConfig = field(default_factory=DecodeConfig)
+
+
+def config_to_dict(config: Any) -> dict[str, Any]:
+    """A nested dataclass as plain data (tuples as lists), for checkpoints and JSON."""
+    return dataclasses.asdict(config)
+
+
+def detector_config_from_dict(data: dict[str, Any]) -> DetectorConfig:
+    """Inverse of :func:`config_to_dict` for :class:`DetectorConfig`."""
+    parts = {
+        "model": ModelConfig,
+        "input": InputConfig,
+        "targets": TargetConfig,
+        "loss": LossConfig,
+        "augment": AugmentConfig,
+        "decode": DecodeConfig,
+    }
+    built = {}
+    for name, kind in parts.items():
+        values = dict(data.get(name, {}))
+        for key, value in list(values.items()):
+            if isinstance(value, list):
+                values[key] = tuple(value)
+        built[name] = kind(**values)
+    return DetectorConfig(**built)
