@@ -35,7 +35,9 @@ def cuboid_sdf(
         >>> cuboid_sdf(torch.tensor([2.0, 0.0, 0.0]), torch.tensor([1.0, 1.0, 1.0]))
         tensor(1.)
     """
-    excess = points.abs() - half_size
+    # |p| written so that its gradient at 0 is the one-sided +1 (torch's abs gives 0 there).
+    magnitude = torch.where(points >= 0, points, -points)
+    excess = magnitude - half_size
     outside = torch.linalg.vector_norm(excess.clamp(min=0.0), dim=-1)
     inside = excess.max(dim=-1).values.clamp(max=0.0)
     return outside + inside
