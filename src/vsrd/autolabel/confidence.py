@@ -23,7 +23,9 @@ def mean_iou_matrix(
 ) -> Float[Tensor, "N M"]:
     """Mean IoU of every projected box with every mask box over the views where the mask is
     visible (0 for a mask visible in no view)."""
-    iou = box_iou(projected[:, :, None, :], mask_boxes[:, None, :, :])
+    views, num_boxes, num_masks = projected.shape[0], projected.shape[1], mask_boxes.shape[1]
+    pairs_shape = (views, num_boxes, num_masks, 4)
+    iou = box_iou(projected[:, :, None, :].expand(pairs_shape), mask_boxes[:, None, :, :].expand(pairs_shape))
     iou = iou * projected_valid[:, :, None].to(iou.dtype)
     counted = mask_visible[:, None, :].to(iou.dtype)
     views = counted.sum(dim=0)
