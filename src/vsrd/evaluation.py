@@ -30,9 +30,10 @@ used (the shared label reader rejects their -1 sizes; KITTI-360 ground truth has
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 

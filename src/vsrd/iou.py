@@ -117,11 +117,12 @@ def _bev_areas(
     return tuple(value.reshape(batch_shape) for value in (intersection, area_a, area_b))
 
 
-def _safe_ratio(intersection: np.ndarray, union: np.ndarray) -> np.ndarray:
-    """``intersection / union`` clipped to [0, 1]; 0 where the union is empty."""
-    positive = union > 0
+def _safe_ratio(intersection, union) -> np.ndarray:
+    """``intersection / union`` clipped to [0, 1]; 0 where the union is empty (always an array,
+    0-d for single boxes)."""
+    positive = np.asarray(union) > 0
     ratio = np.divide(intersection, np.where(positive, union, 1.0))
-    return np.clip(np.where(positive, ratio, 0.0), 0.0, 1.0)
+    return np.asarray(np.clip(np.where(positive, ratio, 0.0), 0.0, 1.0))
 
 
 def _clip_by_half_plane(
