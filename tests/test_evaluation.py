@@ -109,6 +109,32 @@ def test_overlap_must_be_strictly_above_the_threshold():
     assert ap(result, metric="2d", overlap="0.3") == pytest.approx(100.0)
 
 
+def test_strict_overlap_also_applies_when_counting_at_a_threshold():
+    # GT 0 with a detection of 2D IoU exactly 0.5 (score 0.9), GT 1 with an exact one (0.8).
+    # TP scores [0.8] of n = 2: steps k <= 20 use threshold 0.8, where the 0.5-IoU detection
+    # is a FP (precision 1/2); k > 20 unreached. AP40 = 20 * 1/2 / 40 = 25 %.
+    gt = [[car(0, box2d=(0.0, 0.0, 100.0, 100.0)), car(1)]]
+    pred = [[car(0, score=0.9, box2d=(0.0, 0.0, 100.0, 50.0)), car(1, score=0.8)]]
+    result = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
+    assert ap(result, metric="2d", overlap="0.5") == pytest.approx(25.0)
+
+
+def test_counting_pass_takes_the_best_overlap_not_the_best_score():
+    # 2D boxes: A (0,0,100,100), B (40,0,140,100), C far away; d1 (25,0,125,100) score 0.9
+    # overlaps A by 75/125 = 0.6 and B by 85/115 = 0.74; d2 (-10,0,90,100) score 0.8 overlaps
+    # A by 90/110 = 0.82 and B by 50/150 = 0.33; d3 exact on C, score 0.7.
+    # Score pass (highest score): A <- d1, B none, C <- d3: TP scores [0.9, 0.7], n = 3.
+    # Steps need ceil(3k/40): k 0..13 -> threshold 0.9, k 14..26 -> 0.7, k 27..40 unreached.
+    # Counting at 0.9: A <- d1, precision 1. At 0.7 the best overlap decides: A <- d2, B <- d1,
+    # C <- d3: 3 TP, no FP, precision 1. AP40 = 26 / 40 = 65 %. (Taking the best-scoring
+    # candidate there would leave B unmatched and d2 a FP: precision 2/3, AP40 54.2 %.)
+    gt = [[car(0, box2d=(0.0, 0.0, 100.0, 100.0)), car(1, box2d=(40.0, 0.0, 140.0, 100.0)), car(5)]]
+    pred = [[car(0, score=0.9, box2d=(25.0, 0.0, 125.0, 100.0)),
+             car(0, score=0.8, box2d=(-10.0, 0.0, 90.0, 100.0)), car(5, score=0.7)]]
+    result = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
+    assert ap(result, metric="2d", overlap="0.5") == pytest.approx(65.0)
+
+
 def test_ignored_gt_consumes_its_detection_without_counting():
     # GT 0 is occluded (level 2): ignored for Easy and Moderate (max 0, 1), counted for Hard.
     # Its detection (0.95) is consumed, so at threshold 0.5 Easy sees 1 TP and no FP: 100 %.
@@ -378,10 +404,10 @@ def random_scene(rng, frames):
     gt_frames, pred_frames = [], []
     for _ in range(frames):
         gts, dets = [], []
-        for slot in range(rng.integers(0, 6)):
-            x, z, yaw = rng.uniform(-6, 6), rng.uniform(10, 30), rng.uniform(-math.pi, math.pi)
+        for slot in range(rng.integers(0, 7)):  # crowded: detections overlap several GT
+            x, z, yaw = rng.uniform(-3, 3), rng.uniform(15, 20), rng.uniform(-math.pi, math.pi)
             top, height = rng.uniform(50, 150), rng.choice([20.0, 30.0, 60.0, 120.0])
-            left = 60 * x + 400
+            left = 30 * x + 400
             g = KittiObject(type=str(rng.choice(["Car", "Car", "Car", "Van", "Pedestrian"])),
                             truncation=float(rng.choice([0.0, 0.2, 0.4, 0.8])),
                             occlusion=int(rng.integers(0, 4)), alpha=0.0,
@@ -399,10 +425,10 @@ def random_scene(rng, frames):
                     score=float(rng.choice([rng.random(), 0.5])),  # ties included
                 ))
         for _ in range(rng.integers(0, 3)):
-            x, z = rng.uniform(-6, 6), rng.uniform(10, 30)
+            x, z = rng.uniform(-4, 4), rng.uniform(14, 21)
             top, height = rng.uniform(50, 150), rng.choice([30.0, 60.0])
             dets.append(KittiObject(type="Car", truncation=0.0, occlusion=0, alpha=0.0,
-                                    box2d=(60 * x + 400, top, 60 * x + 400 + 1.5 * height, top + height),
+                                    box2d=(30 * x + 400, top, 30 * x + 400 + 1.5 * height, top + height),
                                     dimensions=(1.5, 1.8, 4.0), location=(x, 1.6, z),
                                     rotation_y=rng.uniform(-3, 3), score=float(rng.random())))
         gt_frames.append(gts)
@@ -410,10 +436,10 @@ def random_scene(rng, frames):
     return gt_frames, pred_frames
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
 def test_matches_plain_loop_reference(seed):
     rng = np.random.default_rng(seed)
-    gt_frames, pred_frames = random_scene(rng, frames=12)
+    gt_frames, pred_frames = random_scene(rng, frames=20)
     config = replace(EvaluationConfig(), overlaps=(0.5, 0.3))
     result = evaluate_frames(gt_frames, pred_frames, config=config)
     checked = 0
