@@ -5,6 +5,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from vsrd.data.sequence import DataError
 
@@ -34,10 +35,13 @@ class Visualize:
     """Evaluation JSON written by `vsrd evaluate`, shown as tables."""
 
     max_targets: int | None = None
-    """Show at most this many targets, spread evenly over the sequence (default: all)."""
+    """Show at most this many targets, spread evenly over the sequence; None shows all."""
 
     mask_downsample: int = 4
     """Rendered masks cast one ray per block of this many pixels squared."""
+
+    mask_renderer: Literal["cuboids", "scene"] = "cuboids"
+    """Rendered masks: exact cuboid silhouettes (fast) or the auto-labeler's NeuS renderer on the record's cuboids (soft, paper style; slow on CPU)."""
 
     ground_truth: bool = True
     """Draw KITTI-360 ground-truth boxes when the 3D box file exists (for viewing only)."""
@@ -50,7 +54,8 @@ class Visualize:
 
         sequence = open_sequence(self.root, self.sequence)
         config = ReportConfig()
-        config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample))
+        config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample),
+                         mask_renderer=self.mask_renderer)
         page = build_report(
             sequence,
             self.labels,

@@ -17,7 +17,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from collections.abc import Callable, Mapping
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -54,6 +54,9 @@ class ReportConfig:
         masks: rendered-mask resolution and chunking.
         bev: bird's-eye-view plot settings.
         diagnostics: loss / confidence plot settings.
+        mask_renderer: how masks are rendered from a target record: ``"cuboids"`` = exact
+            silhouettes of the boxes (fast), ``"scene"`` = the auto-labeler's NeuS renderer on the
+            record's cuboids (soft labels as the optimiser saw them; slow on CPU).
         ego_path_window: without a target record, the ego path spans the target frame +- this
             many sequence frames.
         page_name: file name of the page.
@@ -63,6 +66,7 @@ class ReportConfig:
     masks: MaskRenderConfig = field(default_factory=MaskRenderConfig)
     bev: BevStyle = field(default_factory=BevStyle)
     diagnostics: DiagnosticsStyle = field(default_factory=DiagnosticsStyle)
+    mask_renderer: Literal["cuboids", "scene"] = "cuboids"
     ego_path_window: int = 10
     page_name: str = "index.html"
 
@@ -107,7 +111,7 @@ def build_report(
         raise DataError(f"{labels_dir}: no target records and no labels for {sequence.name}")
     frames = sorted(records) or sorted(int(p.stem) for p in label_folder.glob("*.txt") if p.stem.isdigit())
     inputs = _Inputs(sequence, label_folder, prediction_folder, ground_truth,
-                     label_renderer or record_box_renderer, images, config)
+                     label_renderer or mask_renderer_for(config.mask_renderer), images, config)
     sections = [_target_section(inputs, frame, records.get(frame)) for frame in spread(frames, max_targets)]
     if isinstance(evaluation, (str, Path)):
         evaluation = _read_evaluation(Path(evaluation))
@@ -144,6 +148,17 @@ def record_box_renderer(record: TargetRecord) -> tuple[RenderLabels, list[int]]:
     sizes = torch.tensor(np.array([b.size_lhw for b in boxes]).reshape(-1, 3), dtype=torch.float64)
     yaws = torch.tensor([b.yaw for b in boxes], dtype=torch.float64)
     return box_silhouette_renderer(centres, sizes, yaws), [b.instance_id for b in boxes]
+
+
+def mask_renderer_for(name: str) -> LabelRendererFactory:
+    """The label-renderer factory a :class:`ReportConfig` names."""
+    if name == "cuboids":
+        return record_box_renderer
+    if name == "scene":
+        from vsrd.report.scene_masks import record_scene_renderer
+
+        return record_scene_renderer
+    raise ValueError(f"unknown mask renderer {name!r}: expected 'cuboids' or 'scene'")
 
 
 def camera_to_aligned(aligned_to_camera: np.ndarray) -> np.ndarray:
