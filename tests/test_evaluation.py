@@ -181,6 +181,9 @@ def test_detections_under_the_height_limit_are_ignored():
     result = evaluate_frames(gt, pred)
     assert ap(result, difficulty="easy") == pytest.approx(100.0)
     assert ap(result, difficulty="moderate") == pytest.approx(50.0)
+    # Exactly 40 px is not under Easy's limit: a counted FP there too (50 %).
+    at_limit = evaluate_frames(gt, [[car(0, score=0.5), car(4, score=0.9, height_px=40.0)]])
+    assert ap(at_limit, difficulty="easy") == pytest.approx(50.0)
 
 
 def test_detections_of_other_classes_are_not_evaluated():
