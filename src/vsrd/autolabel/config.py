@@ -101,6 +101,10 @@ class ResidualConfig:
     """Octaves of the sinusoidal encoding of the box-local point."""
     distance_scale: float = 100.0
     """Box-local points are divided by this (metres) before encoding."""
+    output_offset: float = 1.0
+    """The residual is ``sigmoid(out - output_offset)`` metres."""
+    distinct_embeddings: bool = False
+    """False (released code): all instances start from one shared random embedding."""
 
 
 @dataclass(frozen=True)
@@ -123,6 +127,12 @@ class RenderConfig:
     """Soft-union temperature (metres) at step 0; cosine-annealed to ``temperature_end``."""
     temperature_end: float = 0.1
     """Soft-union temperature at the last step."""
+    cos_anneal: bool = True
+    """NeuS cos-anneal ratio rises linearly 0 -> 1 over the steps (False: 1 throughout)."""
+    soft_union: bool = True
+    """Scene SDF = softmin-weighted sum of instance SDFs (released code); False: exact min."""
+    perturb: bool = True
+    """Jitter the stratified coarse samples."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,106 @@
+"""``vsrd autolabel``: 3D pseudo labels of a sequence from its 2D instance masks and poses."""
+
+from __future__ import annotations
+
+import os
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+from vsrd.data.sequence import DataError
+
+
+def parse_frames(text: str | None) -> tuple[int, int] | None:
+    """``"a:b"`` -> (a, b), frames a <= index < b; either side may be empty (open)."""
+    if text is None:
+        return None
+    start, sep, stop = text.partition(":")
+    if not sep:
+        raise ValueError(f"--frames expects a:b, got {text!r}")
+    try:
+        return (int(start) if start else 0, int(stop) if stop else sys.maxsize)
+    except ValueError:
+        raise ValueError(f"--frames expects integers a:b, got {text!r}") from None
+
+
+def parse_shard(text: str | None, environ: dict[str, str]) -> tuple[int, int]:
+    """``"i/n"`` -> (i, n); without it, torchrun's RANK / WORLD_SIZE; else (0, 1)."""
+    if text is not None:
+        index, sep, count = text.partition("/")
+        try:
+            shard = (int(index), int(count))
+        except ValueError:
+            raise ValueError(f"--shard expects i/n, got {text!r}") from None
+        if not sep or not 0 <= shard[0] < shard[1]:
+            raise ValueError(f"--shard expects i/n with 0 <= i < n, got {text!r}")
+        return shard
+    if "WORLD_SIZE" in environ:
+        return (int(environ.get("RANK", "0")), int(environ["WORLD_SIZE"]))
+    return (0, 1)
+
+
+def resolve_device(device: str, environ: dict[str, str]) -> str:
+    """``cuda`` becomes ``cuda:LOCAL_RANK`` under torchrun; a missing GPU is a clear error."""
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise ValueError("--device cuda requested but no CUDA device is available")
+        return f"cuda:{int(environ.get('LOCAL_RANK', '0'))}"
+    return device
+
+
+@dataclass(frozen=True)
+class Autolabel:
+    """Optimise 3D boxes of the cars of a sequence from 2D instance masks (never reads 3D boxes)."""
+
+    root: Path
+    """Dataset root: a KITTI-360 root (with --sequence) or a plain sequence folder."""
+    out: Path
+    """Output folder: OUT/labels/SEQUENCE/<frame>.txt, OUT/targets/SEQUENCE/<frame>.json, OUT/config.json."""
+    sequence: str | None = None
+    """KITTI-360 sequence name, e.g. 2013_05_28_drive_0000_sync (not needed for a plain folder)."""
+    preset: Literal["paper", "quick"] = "paper"
+    """Configuration preset: paper (the released code's values) or quick (tiny, for smoke runs)."""
+    frames: str | None = None
+    """Only use frames a <= index < b, written a:b (either side may be empty)."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to optimise; under torchrun, cuda means cuda:LOCAL_RANK."""
+    shard: str | None = None
+    """Label only targets whose index is i modulo n, written i/n (default: torchrun RANK/WORLD_SIZE)."""
+    max_targets: int | None = None
+    """Label at most this many targets of this shard (the first ones)."""
+    steps: int | None = None
+    """Override the preset's optimisation steps (the warm-up keeps its share)."""
+    progress: bool = True
+    """Show a progress bar."""
+
+    def run(self) -> None:
+        from vsrd.autolabel.config import preset
+        from vsrd.autolabel.run import label_sequence, restrict_frames
+        from vsrd.data.folder import open_sequence
+
+        try:
+            frames = parse_frames(self.frames)
+            shard = parse_shard(self.shard, dict(os.environ))
+            device = resolve_device(self.device, dict(os.environ))
+            if self.max_targets is not None and self.max_targets < 0:
+                raise ValueError("--max-targets must be >= 0")
+            config = preset(self.preset)
+            if self.steps is not None:
+                config = config.with_steps(self.steps)
+            sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
+            summary = label_sequence(
+                sequence, self.out, config, device=device, shard=shard,
+                max_targets=self.max_targets, progress=self.progress,
+            )
+        except (DataError, ValueError, FileNotFoundError) as error:
+            print(f"vsrd autolabel: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+        print(
+            f"{sequence.name}: shard {shard[0]}/{shard[1]}: {summary.labeled} targets labeled, "
+            f"{summary.existing} already done, {len(summary.skipped)} groups skipped "
+            f"(too few sources); outputs in {self.out}"
+        )
+

@@ -1,0 +1,125 @@
+"""Whole-sequence labeling: outputs, resume, sharding, frame ranges, CLI, no 3D ground truth."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+import test_autolabel_optimize as scene
+from test_autolabel_optimize import one_thread  # noqa: F401  (autouse fixture)
+from vsrd.autolabel.run import label_path, label_sequence, restrict_frames, shard_of, target_record_path
+from vsrd.cli import main
+from vsrd.commands.autolabel import parse_frames, parse_shard
+from vsrd.data.kitti360 import read_kitti360
+from vsrd.data.kitti_labels import read_kitti_labels
+from vsrd.data.sequence import DataError
+
+
+def _config():
+    return scene.scene_config().with_steps(4)
+
+
+@pytest.fixture
+def root(tmp_path):
+    # The written layout has no data_3d_bboxes at all: labeling must never need it.
+    root = scene.write_box_scene(tmp_path / "kitti360")
+    assert not (root / "data_3d_bboxes").exists()
+    return root
+
+
+def test_label_sequence_writes_records_and_group_labels(root, tmp_path):
+    sequence = read_kitti360(root, scene.SEQUENCE)
+    out = tmp_path / "out"
+    summary = label_sequence(sequence, out, _config(), progress=False)
+    assert (summary.targets, summary.labeled, summary.existing) == (1, 1, 0)
+    record = json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())
+    assert record["target_frame"] == 9 and record["group_frames"] == list(range(20))
+    assert record["preset"] == "quick" and record["steps"] == 4
+    assert len(record["boxes"]) == 2 and len(record["source_frames"]) == 6
+    assert {b["instance_id"] for b in record["boxes"]} == {26003, 26008}
+    assert all(0 <= b["confidence"] <= 1 for b in record["boxes"])
+    assert np.array(record["aligned_to_camera"]).shape == (3, 3)
+    assert record["loss_history"][-1]["step"] == 3
+    assert json.loads((out / "config.json").read_text())["optim"]["steps"] == 4
+    for frame in range(20):
+        objects = read_kitti_labels(label_path(out, scene.SEQUENCE, frame))
+        assert all(o.type == "Car" and o.score is not None for o in objects)
+    target_labels = read_kitti_labels(label_path(out, scene.SEQUENCE, 9))
+    centres = sorted(tuple(np.round(o.centre, 6)) for o in target_labels)
+    assert centres == sorted(tuple(np.round(b["centre_camera"], 6)) for b in record["boxes"])
+    # Static world: a box's world position is the same whichever frame it was written in.
+    later = read_kitti_labels(label_path(out, scene.SEQUENCE, 15))
+    shift = scene.FRAME_STEP * (15 - 9)
+    zs_target = sorted(o.location[2] for o in target_labels)
+    zs_later = sorted(o.location[2] + shift for o in later)
+    assert np.allclose(zs_target[: len(zs_later)], zs_later[: len(zs_target)], atol=1e-4)
+
+
+def test_rerun_skips_finished_targets(root, tmp_path):
+    sequence = read_kitti360(root, scene.SEQUENCE)
+    out = tmp_path / "out"
+    label_sequence(sequence, out, _config(), progress=False)
+    path = target_record_path(out, scene.SEQUENCE, 9)
+    before = path.read_text()
+    summary = label_sequence(sequence, out, _config(), progress=False)
+    assert (summary.labeled, summary.existing) == (0, 1)
+    assert path.read_text() == before
+
+
+def test_shards_split_targets_by_index():
+    assert shard_of(list(range(7)), 1, 3) == [1, 4]
+    assert sorted(shard_of(list(range(7)), 0, 2) + shard_of(list(range(7)), 1, 2)) == list(range(7))
+    with pytest.raises(ValueError):
+        shard_of([1], 2, 2)
+    assert parse_shard("1/4", {}) == (1, 4)
+    assert parse_shard(None, {"RANK": "2", "WORLD_SIZE": "3"}) == (2, 3)
+    assert parse_shard(None, {}) == (0, 1)
+    for bad in ("4/4", "x/2", "3"):
+        with pytest.raises(ValueError):
+            parse_shard(bad, {})
+
+
+def test_frame_range(root):
+    sequence = read_kitti360(root, scene.SEQUENCE)
+    assert parse_frames("3:10") == (3, 10) and parse_frames(":5")[0] == 0
+    assert restrict_frames(sequence, (3, 10)).frame_indices == list(range(3, 10))
+    with pytest.raises(DataError, match="no usable frame"):
+        restrict_frames(sequence, (100, 200))
+    with pytest.raises(ValueError):
+        parse_frames("5")
+
+
+def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys, monkeypatch):
+    import vsrd.autolabel.config as config_module
+
+    monkeypatch.setitem(config_module.PRESETS, "quick", _config)
+    out = tmp_path / "cli"
+    main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
+          "--preset", "quick", "--steps", "3", "--shard", "1/2", "--no-progress"])
+    assert "0 targets labeled" in capsys.readouterr().out  # the only target has index 0
+    main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
+          "--preset", "quick", "--steps", "3", "--frames", "0:20", "--no-progress"])
+    assert "1 targets labeled" in capsys.readouterr().out
+    assert json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())["steps"] == 3
+    (root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt").unlink()
+    with pytest.raises(SystemExit) as raised:
+        main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out)])
+    assert raised.value.code == 2
+    assert "cam0_to_world.txt" in capsys.readouterr().err
+
+
+def test_nan_pose_is_a_clear_error(root, tmp_path):
+    poses = root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt"
+    lines = poses.read_text().splitlines()
+    lines[9] = "9 " + " ".join(["nan"] * 16)
+    poses.write_text("\n".join(lines) + "\n")
+    try:
+        sequence = read_kitti360(root, scene.SEQUENCE)
+    except DataError as error:  # the reader may already refuse it
+        assert "cam0_to_world" in str(error) or "9" in str(error)
+        return
+    with pytest.raises(DataError, match="frame 9"):
+        label_sequence(sequence, tmp_path / "out", _config(), progress=False)
