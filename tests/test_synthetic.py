@@ -167,10 +167,26 @@ def test_unoccluded_untruncated_cars_mask_box_matches_projected_gt_box(small: Pa
     assert compared >= 10
 
 
+def test_synth_command_writes_a_sequence_the_reader_reads(tmp_path: Path, capsys) -> None:
+    from vsrd.cli import main
+
+    main(["synth", "--root", str(tmp_path), "--sequence", "3", "--frames", "2", "--parked-cars", "3",
+          "--moving-cars", "1", "--half-resolution", "--pose-noise-translation", "0.2", "--mask-blur-px", "1.5"])
+    assert "2013_05_28_drive_0003_sync: 2 frames, 4 cars (1 moving)" in capsys.readouterr().out
+    sequence = read_kitti360(tmp_path, "2013_05_28_drive_0003_sync")
+    assert sequence.frame_indices == [0, 1] and sequence.image_size == (704, 188)
+    assert len(read_kitti360_ground_truth(tmp_path, sequence.name).boxes) == 3 + 2
+    folder = tmp_path / "data_poses" / sequence.name
+    assert (folder / "cam0_to_world.txt").read_text() != (folder / "cam0_to_world_true.txt").read_text()
+    with pytest.raises(SystemExit):
+        main(["synth", "--help"])
+    assert "--pose-noise-rotation" in capsys.readouterr().out
+
+
 def test_same_seed_gives_the_same_bytes_and_another_seed_does_not(tmp_path: Path) -> None:
     config = dataclasses.replace(SMALL, frames=3, parked_cars=4, moving_cars=1)
     generate_sequence(tmp_path / "a", config)
-    generate_sequence(tmp_path / "b", config)
+    generate_sequence(tmp_path / "b", dataclasses.replace(config, workers=1))  # threads change nothing
     generate_sequence(tmp_path / "c", dataclasses.replace(config, seed=4))
     files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
     assert len(files) >= 3 * 2 + 6

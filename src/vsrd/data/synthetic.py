@@ -17,6 +17,7 @@ import dataclasses
 import json
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -97,6 +98,9 @@ class SynthConfig:
     """zlib level of every PNG (fixed, so the bytes are reproducible)."""
     progress: bool = True
     """Show a progress bar over frames."""
+    workers: int = 2
+    """Threads rendering frames in parallel (Embree, numpy and zlib release the GIL); the output
+    does not depend on it."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Street layout: road, parking, moving cars, props."""
 
@@ -131,7 +135,8 @@ class SynthSummary:
     seconds: float
 
 
-# Stream ids: one random stream per purpose, so e.g. mask noise does not change the scene.
+# Stream ids: one random stream per purpose (and per frame), so e.g. mask noise does not change
+# the scene and frames can be rendered in any order.
 _SCENE_STREAM, _POSE_STREAM, _MASK_STREAM, _PIXEL_STREAM = 0, 1, 2, 3
 
 HORIZON_COLOUR = np.array([0.78, 0.84, 0.90])
@@ -280,6 +285,7 @@ class Renderer:
         self.static = _Caster.from_parts(scene.props + _car_parts(parked, 0))
         self.sun = np.array(config.sun_direction) / np.linalg.norm(config.sun_direction)
         self._parked_casters: dict[int, _Caster] = {}
+        _ = self.static.mesh.face_normals, self.static.mesh.triangles  # fill trimesh's caches before threads share them
 
     def render(self, frame: int, cam_to_world: np.ndarray, rng: np.random.Generator) -> RenderedFrame:
         """Render the frame seen from the (true) pose ``cam_to_world``."""
@@ -547,8 +553,13 @@ def boxes_xml(cars: list[Car], frames: int) -> str:
     return "<?xml version=\"1.0\"?>\n<opencv_storage>\n" + "".join(elements) + "</opencv_storage>\n"
 
 
+_RUNTIME_FIELDS = ("progress", "workers")
+"""Config fields that do not change the output; left out of the saved config so it stays byte-stable."""
+
+
 def _config_json(config: SynthConfig) -> str:
-    return json.dumps(dataclasses.asdict(config), indent=2, sort_keys=True) + "\n"
+    resolved = {k: v for k, v in dataclasses.asdict(config).items() if k not in _RUNTIME_FIELDS}
+    return json.dumps(resolved, indent=2, sort_keys=True) + "\n"
 
 
 def make_scene(config: SynthConfig) -> Scene:
@@ -580,17 +591,22 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     write_calibration(root, config)
     write_poses(root, sequence, recorded, true_poses, config)
     renderer = Renderer(scene, config)
-    mask_rng = np.random.default_rng([config.seed, _MASK_STREAM])
-    pixel_rng = np.random.default_rng([config.seed, _PIXEL_STREAM])
     image_folder = root / "data_2d_raw" / sequence / "image_00" / "data_rect"
     instance_folder = root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
-    for frame in tqdm(range(config.frames), desc=f"synth {sequence}", unit="frame", disable=not config.progress):
-        rendered = renderer.render(frame, true_poses[frame], pixel_rng)
+
+    def write_frame(frame: int) -> None:
+        rendered = renderer.render(frame, true_poses[frame], np.random.default_rng([config.seed, _PIXEL_STREAM, frame]))
         values = rendered.values
         if _has_mask_noise(config):
+            mask_rng = np.random.default_rng([config.seed, _MASK_STREAM, frame])
             values = noisy_instance_map(values, rendered.distance, config, mask_rng)
         _write_png(image_folder / f"{frame:010d}.png", rendered.rgb, config.png_compress_level)
         _write_png(instance_folder / f"{frame:010d}.png", values, config.png_compress_level)
+
+    progress = tqdm(total=config.frames, desc=f"synth {sequence}", unit="frame", disable=not config.progress)
+    with progress, ThreadPoolExecutor(max_workers=max(config.workers, 1)) as pool:
+        for _ in pool.map(write_frame, range(config.frames)):
+            progress.update()
     write_text_atomic(root / "data_3d_bboxes" / "train" / f"{sequence}.xml", boxes_xml(scene.cars, config.frames))
     write_text_atomic(root / "synthetic" / f"{sequence}.json", _config_json(config))
     moving = sum(car.moving for car in scene.cars)

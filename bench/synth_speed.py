@@ -1,0 +1,46 @@
+"""Benchmark: wall time of ``generate_sequence`` for the default 60-frame full-resolution scene.
+
+Run: ``python bench/synth_speed.py [--frames 60] [--half-resolution] [--repeats 1]``. Prints one
+markdown table row per run (results go in bench/synth_speed.md with the machine and date).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import platform
+import tempfile
+import time
+from pathlib import Path
+
+from vsrd.data.synthetic import SynthConfig, generate_sequence
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--frames", type=int, default=60)
+    parser.add_argument("--half-resolution", action="store_true")
+    parser.add_argument("--repeats", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    arguments = parser.parse_args()
+    config = dataclasses.replace(
+        SynthConfig(), frames=arguments.frames, half_resolution=arguments.half_resolution,
+        seed=arguments.seed, progress=False,
+    )
+    print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible, "
+          f"load average {os.getloadavg()[0]:.2f}")
+    print("| frames | resolution | cars (moving) | wall s | s/frame | CPU s |")
+    print("|---|---|---|---|---|---|")
+    for _ in range(arguments.repeats):
+        with tempfile.TemporaryDirectory() as folder:
+            cpu_start = time.process_time()
+            summary = generate_sequence(Path(folder), config)
+            cpu = time.process_time() - cpu_start
+        resolution = "704x188" if config.half_resolution else "1408x376"
+        print(f"| {summary.frames} | {resolution} | {summary.cars} ({summary.moving_cars}) | "
+              f"{summary.seconds:.1f} | {summary.seconds / summary.frames:.3f} | {cpu:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
