@@ -12,7 +12,9 @@ Target (issue 3): under 10 s on the 2-core CPU sandbox (the common numba port ne
 from __future__ import annotations
 
 import argparse
+import datetime
 import math
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -65,6 +67,9 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
+    load = ", ".join(f"{value:.1f}" for value in os.getloadavg())
+    print(f"{now}, {os.cpu_count()} CPUs, load average {load}")
     gt, pred = synthetic_frames(args.frames)
     print(f"{args.frames} frames, {sum(map(len, gt))} GT boxes, {sum(map(len, pred))} predictions")
 
