@@ -186,6 +186,26 @@ def test_detections_under_the_height_limit_are_ignored():
     assert ap(at_limit, difficulty="easy") == pytest.approx(50.0)
 
 
+def test_dontcare_regions_swallow_false_positives_in_2d_only():
+    # A FP (0.9) whose 2D box lies inside a DontCare region: no FP for 2D (1 TP at 0.5, AP 100),
+    # still a FP for BEV and 3D (precision 1/2: 50 %). Half inside (share 0.5, not > 0.5) at
+    # overlap 0.5: a FP again.
+    dontcare = KittiObject(type="DontCare", truncation=0.0, occlusion=0, alpha=0.0,
+                           box2d=(1000.0, 0.0, 1400.0, 400.0), dimensions=(1.0, 1.0, 1.0),
+                           location=(-100.0, 0.0, 5.0), rotation_y=0.0)
+    gt = [[car(0), dontcare]]
+    inside = car(5, score=0.9, box2d=(1100.0, 100.0, 1200.0, 200.0))
+    result = evaluate_frames(gt, [[car(0, score=0.5), inside]])
+    assert ap(result, metric="2d", overlap="0.7") == pytest.approx(100.0)
+    assert ap(result, metric="bev", overlap="0.7") == pytest.approx(50.0)
+    assert ap(result, metric="3d", overlap="0.7") == pytest.approx(50.0)
+    assert result.gt == 1
+    half = car(5, score=0.9, box2d=(950.0, 100.0, 1050.0, 200.0))
+    result = evaluate_frames(gt, [[car(0, score=0.5), half]])
+    assert ap(result, metric="2d", overlap="0.5") == pytest.approx(50.0)
+    assert ap(result, metric="2d", overlap="0.3") == pytest.approx(100.0)
+
+
 def test_detections_of_other_classes_are_not_evaluated():
     result = evaluate_frames([[car(0)]], [[car(3, score=0.9, type="Pedestrian"), car(0, score=0.5)]])
     assert ap(result) == pytest.approx(100.0)
@@ -375,6 +395,18 @@ def reference_ap(gt_frames, pred_frames, metric, min_overlap, difficulty, recall
         if compute_fp:
             fp = sum(1 for j in range(len(dets))
                      if not (assigned[j] or i_det[j] != 0 or below[j]))
+            stuff = 0
+            for region in (g for g in gts if g.type == "DontCare" and metric == "2d"):
+                for j, d in enumerate(dets):
+                    if assigned[j] or i_det[j] != 0 or below[j]:
+                        continue
+                    x1, y1, x2, y2 = d.box2d
+                    inter = (max(0.0, min(x2, region.box2d[2]) - max(x1, region.box2d[0]))
+                             * max(0.0, min(y2, region.box2d[3]) - max(y1, region.box2d[1])))
+                    if inter / ((x2 - x1) * (y2 - y1)) > min_overlap:
+                        assigned[j] = True
+                        stuff += 1
+            fp -= stuff
         return tp, fp, scores
 
     if n_gt == 0:
@@ -427,6 +459,11 @@ def random_scene(rng, frames):
                     box2d=tuple(np.array(g.box2d) + shift),
                     score=float(rng.choice([rng.random(), 0.5])),  # ties included
                 ))
+        if rng.random() < 0.5:
+            left, top = rng.uniform(250, 450), rng.uniform(50, 150)
+            gts.append(KittiObject(type="DontCare", truncation=0.0, occlusion=0, alpha=0.0,
+                                   box2d=(left, top, left + 80, top + 60), dimensions=(1.0, 1.0, 1.0),
+                                   location=(0.0, 0.0, 50.0), rotation_y=0.0))
         for _ in range(rng.integers(0, 3)):
             x, z = rng.uniform(-4, 4), rng.uniform(14, 21)
             top, height = rng.uniform(50, 150), rng.choice([30.0, 60.0])

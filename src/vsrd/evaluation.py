@@ -23,8 +23,12 @@ moves one recall step per score, so with fewer than 40 counted GT boxes it runs 
 after ``n`` steps and caps AP at about ``n / 40`` even for perfect detections. Here the
 threshold of step k is the highest score at which the recall reaches ``k / 40`` (the
 ``ceil(k * n / 40)``-th best true-positive score); a step the detections never reach gets
-precision 0. Perfect detections give AP 100 for any number of GT boxes. DontCare regions are not
-used (the shared label reader rejects their -1 sizes; KITTI-360 ground truth has none).
+precision 0. Perfect detections give AP 100 for any number of GT boxes.
+
+DontCare GT boxes act as in the devkit's 2D evaluation: a leftover detection whose 2D box lies
+in a DontCare region by more than the overlap (intersection over the detection's area) is no
+false positive. They play no part in BEV and 3D (the devkit's DontCare boxes have no 3D extent).
+KITTI-360 ground truth has none.
 """
 
 from __future__ import annotations
@@ -75,6 +79,8 @@ class EvaluationConfig:
     """The evaluated class (case-insensitive)."""
     neighbour_classes: tuple[str, ...] = ("Van",)
     """GT classes ignored for ``class_name`` (neither true positive nor false negative)."""
+    dontcare_class: str = "DontCare"
+    """GT class of regions where unmatched detections are no false positives (2D metric only)."""
     metrics: tuple[str, ...] = ("3d", "bev", "2d")
     """Overlap measures: ``3d`` (3D IoU), ``bev`` (bird's-eye-view IoU), ``2d`` (image box IoU)."""
     overlaps: tuple[float, ...] = (0.7, 0.5, 0.3)
@@ -129,7 +135,7 @@ def evaluate_frames(
     gt: Sequence[Sequence[KittiObject]],
     pred: Sequence[Sequence[KittiObject]],
     *,
-    gt_moving: Sequence[Sequence[bool]] | None = None,
+    gt_moving: Sequence[Sequence[int]] | None = None,
     objects: ObjectKind = "all",
     min_frame_confidence: float | None = None,
     config: EvaluationConfig = EvaluationConfig(),
@@ -140,8 +146,8 @@ def evaluate_frames(
         gt: per frame, the GT labels (any classes; only ``config.class_name`` and its neighbours
             matter).
         pred: per frame, the predictions; each needs a ``score``.
-        gt_moving: per frame and GT label, whether the object moves; needed unless
-            ``objects == "all"``.
+        gt_moving: per frame and GT label, whether the object moves (bool or 0 / 1); needed
+            unless ``objects == "all"``.
         objects: ``"static"`` / ``"moving"`` counts only that kind of GT; the other kind is
             ignored (predictions matched to it are consumed without counting).
         min_frame_confidence: keep only frames whose mean prediction score (class predictions)
@@ -357,6 +363,7 @@ class _Frame:
     """One frame's labels as arrays (G ground-truth boxes, D detections)."""
 
     gt_box2d: np.ndarray  # (G, 4) pixels
+    dontcare_box2d: np.ndarray  # (C, 4) pixels
     gt_box3d: np.ndarray  # (G, 7) iou.BOX3D_COLUMNS
     gt_class_state: np.ndarray  # (G,) 1 evaluated class, 0 neighbour class, -1 other
     gt_occlusion: np.ndarray  # (G,)
@@ -384,6 +391,7 @@ class _Bucket:
     det_is_class: np.ndarray  # (F, Db) bool
     det_score: np.ndarray  # (F, Db)
     overlaps: dict[str, np.ndarray]  # metric -> (F, Gb, Db)
+    in_dontcare: np.ndarray  # (F, Db): largest share of each detection's 2D box in a DontCare box
 
 
 def _box3d(label: KittiObject) -> list[float]:
@@ -393,12 +401,13 @@ def _box3d(label: KittiObject) -> list[float]:
 def _frame_arrays(
     labels: Sequence[KittiObject],
     detections: Sequence[KittiObject],
-    moving: Sequence[bool] | None,
+    moving: Sequence[int] | None,
     objects: ObjectKind,
     config: EvaluationConfig,
 ) -> _Frame:
     class_name = config.class_name.lower()
     neighbours = {name.lower() for name in config.neighbour_classes}
+    dontcare = config.dontcare_class.lower()
     state = [
         1 if label.type.lower() == class_name else 0 if label.type.lower() in neighbours else -1
         for label in labels
@@ -412,6 +421,10 @@ def _frame_arrays(
     class_scores = scores[det_is_class]
     return _Frame(
         gt_box2d=np.array([label.box2d for label in labels], dtype=np.float64).reshape(-1, 4),
+        dontcare_box2d=np.array(
+            [label.box2d for label in labels if label.type.lower() == dontcare],
+            dtype=np.float64,
+        ).reshape(-1, 4),
         gt_box3d=np.array([_box3d(label) for label in labels], dtype=np.float64).reshape(-1, 7),
         gt_class_state=np.array(state, dtype=np.int8),
         gt_occlusion=np.array([label.occlusion for label in labels], dtype=np.float64),
@@ -432,6 +445,17 @@ def _padded_size(count: int) -> int:
 
 _UNIT_BOX3D = np.array([0.0, 0.0, 10.0, 1.0, 1.0, 1.0, 0.0])
 _UNIT_BOX2D = np.array([0.0, 0.0, 1.0, 1.0])
+_EMPTY_BOX2D = np.array([-1.0, -1.0, -1.0, -1.0])  # padding DontCare slot: contains nothing
+
+
+def _share_inside(boxes: np.ndarray, regions: np.ndarray) -> np.ndarray:
+    """Intersection of 2D boxes with regions over the boxes' own area (the devkit's criterion 0),
+    broadcast; 0 for boxes of no area."""
+    width = np.minimum(boxes[..., 2], regions[..., 2]) - np.maximum(boxes[..., 0], regions[..., 0])
+    height = np.minimum(boxes[..., 3], regions[..., 3]) - np.maximum(boxes[..., 1], regions[..., 1])
+    intersection = np.clip(width, 0, None) * np.clip(height, 0, None)
+    area = (boxes[..., 2] - boxes[..., 0]) * (boxes[..., 3] - boxes[..., 1])
+    return np.where(area > 0, intersection / np.where(area > 0, area, 1.0), 0.0)
 
 
 def _bucket_frames(frames: list[_Frame], config: EvaluationConfig) -> list[_Bucket]:
@@ -465,6 +489,11 @@ def _pad_bucket(frames: list[_Frame], gt_slots: int, det_slots: int, config: Eva
         measure, gt_boxes, det_boxes = measures[metric]
         overlaps[metric] = measure(gt_boxes[:, :, None], det_boxes[:, None, :])
     gt_count = np.array([len(f.gt_box2d) for f in frames])
+    dontcare_slots = max(len(f.dontcare_box2d) for f in frames)
+    dontcare_box2d = _pad([f.dontcare_box2d for f in frames], dontcare_slots, _EMPTY_BOX2D)
+    in_dontcare = np.zeros(det_box2d.shape[:2])
+    if dontcare_slots:
+        in_dontcare = _share_inside(det_box2d[:, None, :], dontcare_box2d[:, :, None]).max(axis=1)
     det_count = np.array([len(f.det_box2d) for f in frames])
     return _Bucket(
         gt_present=np.arange(gt_slots)[None, :] < gt_count[:, None],
@@ -478,6 +507,7 @@ def _pad_bucket(frames: list[_Frame], gt_slots: int, det_slots: int, config: Eva
         det_is_class=_pad([f.det_is_class for f in frames], det_slots, 0.0).astype(bool),
         det_score=_pad([f.det_score for f in frames], det_slots, 0.0),
         overlaps=overlaps,
+        in_dontcare=in_dontcare,
     )
 
 
@@ -532,7 +562,8 @@ def _counts_at_thresholds(
     """Devkit pass 2 at T score thresholds at once: (true positives, false positives), (T,) each.
 
     Only detections scoring >= the threshold take part; each GT in order takes the free
-    non-ignored detection of largest overlap, else the first free ignored one.
+    non-ignored detection of largest overlap, else the first free ignored one. For the 2D
+    metric, leftover detections inside a DontCare region are no false positives.
     """
     frames, gt_slots = gt_ignore.shape
     above = bucket.det_score[:, None, :] >= thresholds[None, :, None]  # (F, T, D)
@@ -555,7 +586,10 @@ def _counts_at_thresholds(
         found = (has_counted | ignored_candidate.any(axis=2)) & (gt_state != -1)
         true_positives += (found & has_counted & (gt_state == 0)).sum(axis=0)
         assigned |= found[..., None] & (slots[None, None, :] == choice[..., None])
-    false_positives = (above & counted_det & ~assigned).sum(axis=(0, 2))
+    leftover = above & counted_det & ~assigned
+    if metric == "2d":
+        leftover &= ~(bucket.in_dontcare > overlap)[:, None, :]
+    false_positives = leftover.sum(axis=(0, 2))
     return true_positives, false_positives
 
 
