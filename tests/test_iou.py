@@ -10,7 +10,14 @@ import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vsrd.iou import bev_intersection_area, bev_iou, footprint_corners, iou_2d, iou_3d
+from vsrd.iou import (
+    bev_and_3d_iou,
+    bev_intersection_area,
+    bev_iou,
+    footprint_corners,
+    iou_2d,
+    iou_3d,
+)
 
 
 def box(x=0.0, y=0.0, z=10.0, length=4.0, height=1.5, width=2.0, yaw=0.0) -> np.ndarray:
@@ -126,6 +133,18 @@ def test_bev_iou_matches_shapely():
     reference = np.array(reference)
     assert (reference > 0).mean() > 0.3  # the sample exercises real overlaps
     np.testing.assert_allclose(bev_iou(a, b), reference, atol=1e-9)
+
+
+def test_combined_bev_and_3d_iou_agree_with_the_single_functions():
+    rng = np.random.default_rng(2)
+    a, b = random_boxes(rng, 50), random_boxes(rng, 30)
+    bev, three_d = bev_and_3d_iou(a[:, None], b[None, :])
+    assert bev.shape == three_d.shape == (50, 30)
+    np.testing.assert_array_equal(bev, bev_iou(a[:, None], b[None, :]))
+    np.testing.assert_array_equal(three_d, iou_3d(a[:, None], b[None, :]))
+    assert (three_d > 0).any()
+    # Vertical overlap <= either height, so the 3D IoU never exceeds the BEV IoU.
+    assert (three_d <= bev + 1e-12).all()
 
 
 def test_iou_3d_matches_monte_carlo():

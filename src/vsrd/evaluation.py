@@ -44,7 +44,7 @@ import numpy as np
 from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import KittiObject, read_kitti_labels
 from vsrd.data.sequence import DataError
-from vsrd.iou import bev_iou, iou_2d, iou_3d
+from vsrd.iou import bev_and_3d_iou, iou_2d
 
 ObjectKind = Literal["all", "static", "moving"]
 """Which ground truth counts: all of it, only static objects or only moving ones."""
@@ -480,14 +480,12 @@ def _pad_bucket(frames: list[_Frame], gt_slots: int, det_slots: int, config: Eva
     det_box2d = _pad([f.det_box2d for f in frames], det_slots, _UNIT_BOX2D)
     gt_box3d = _pad([f.gt_box3d for f in frames], gt_slots, _UNIT_BOX3D)
     det_box3d = _pad([f.det_box3d for f in frames], det_slots, _UNIT_BOX3D)
-    measures = {"2d": (iou_2d, gt_box2d, det_box2d), "bev": (bev_iou, gt_box3d, det_box3d),
-                "3d": (iou_3d, gt_box3d, det_box3d)}
-    overlaps = {}
-    for metric in config.metrics:
-        if metric not in measures:
-            raise ValueError(f"unknown metric {metric!r}; use 2d, bev or 3d")
-        measure, gt_boxes, det_boxes = measures[metric]
-        overlaps[metric] = measure(gt_boxes[:, :, None], det_boxes[:, None, :])
+    unknown = set(config.metrics) - {"2d", "bev", "3d"}
+    if unknown:
+        raise ValueError(f"unknown metric(s) {sorted(unknown)}; use 2d, bev or 3d")
+    overlaps = {"2d": iou_2d(gt_box2d[:, :, None], det_box2d[:, None, :])}
+    if {"bev", "3d"} & set(config.metrics):
+        overlaps["bev"], overlaps["3d"] = bev_and_3d_iou(gt_box3d[:, :, None], det_box3d[:, None, :])
     gt_count = np.array([len(f.gt_box2d) for f in frames])
     dontcare_slots = max(len(f.dontcare_box2d) for f in frames)
     dontcare_box2d = _pad([f.dontcare_box2d for f in frames], dontcare_slots, _EMPTY_BOX2D)

@@ -78,6 +78,13 @@ def iou_3d(
     boxes_a: Float[np.ndarray, "*batch_a 7"], boxes_b: Float[np.ndarray, "*batch_b 7"]
 ) -> Float[np.ndarray, "*batch"]:
     """3D IoU of yaw-only boxes: BEV intersection area times the overlap along the camera y axis."""
+    return bev_and_3d_iou(boxes_a, boxes_b)[1]
+
+
+def bev_and_3d_iou(
+    boxes_a: Float[np.ndarray, "*batch_a 7"], boxes_b: Float[np.ndarray, "*batch_b 7"]
+) -> tuple[Float[np.ndarray, "*batch"], Float[np.ndarray, "*batch"]]:
+    """(:func:`bev_iou`, :func:`iou_3d`) at the cost of one footprint intersection."""
     a, b = np.asarray(boxes_a, dtype=np.float64), np.asarray(boxes_b, dtype=np.float64)
     top_a, bottom_a = a[..., 1] - a[..., 4] / 2, a[..., 1] + a[..., 4] / 2
     top_b, bottom_b = b[..., 1] - b[..., 4] / 2, b[..., 1] + b[..., 4] / 2
@@ -86,7 +93,8 @@ def iou_3d(
     intersection = area_intersection * vertical_overlap
     volume_a = area_a * (bottom_a - top_a)
     volume_b = area_b * (bottom_b - top_b)
-    return _safe_ratio(intersection, volume_a + volume_b - intersection)
+    bev = _safe_ratio(area_intersection, area_a + area_b - area_intersection)
+    return bev, _safe_ratio(intersection, volume_a + volume_b - intersection)
 
 
 def _bev_areas(
@@ -109,11 +117,17 @@ def _bev_areas(
     polygon, clipper = footprint_corners(a), footprint_corners(b)
     four = np.full(len(a), 4)
     area_a, area_b = _polygon_area(polygon, four), _polygon_area(clipper, four)
-    count = four
+    # Only pairs whose circumscribed circles meet can overlap; clip just those.
+    reach = (np.hypot(a[:, 3], a[:, 5]) + np.hypot(b[:, 3], b[:, 5])) / 2
+    near = np.hypot(b[:, 0], b[:, 2]) <= reach
+    polygon, clipper, count = polygon[near], clipper[near], four[near]
     for edge in range(4):
         start, end = clipper[:, edge], clipper[:, (edge + 1) % 4]
         polygon, count = _clip_by_half_plane(polygon, count, start, end)
-    intersection = np.minimum(_polygon_area(polygon, count), np.minimum(area_a, area_b))
+    intersection = np.zeros(len(a))
+    intersection[near] = np.minimum(
+        _polygon_area(polygon, count), np.minimum(area_a[near], area_b[near])
+    )
     return tuple(value.reshape(batch_shape) for value in (intersection, area_a, area_b))
 
 
