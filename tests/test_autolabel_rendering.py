@@ -133,14 +133,16 @@ def test_neus_alpha_is_an_opacity(sdf_values, std, ratio):
     assert float(weights.sum()) <= 1.0 + 1e-12
 
 
-def test_rendered_silhouette_matches_the_rasterised_projection():
+@pytest.mark.parametrize("soft", [True, False])
+def test_rendered_silhouette_matches_the_rasterised_projection(soft):
     centre, size, yaw = [0.5, 0.3, 8.0], [4.0, 1.5, 1.8], 0.5
     scene = _scene([centre], [size], [yaw])
     origins, directions, pixels = _pixel_rays()
     generator = torch.Generator().manual_seed(0)
     with torch.no_grad():
         render = scene.render(
-            origins, directions, std=0.02, use_residual=False, eikonal=True, generator=generator, **RENDER
+            origins, directions, std=0.02, use_residual=False, eikonal=True, generator=generator,
+            soft=soft, **RENDER,
         )
     rendered = (render.opacity > 0.5).numpy()
     raster = _rasterised_box(centre, size, yaw, pixels)
@@ -249,3 +251,42 @@ def test_silhouette_loss_pulls_a_shifted_box_onto_the_target():
         end_error = float((scene.boxes.decode_centre()[0] - true_centre_t).norm())
     assert start_error > 1.0
     assert end_error < 0.5 * start_error
+
+
+def test_residual_margin_changes_the_render_only_slightly_and_residual_carves_the_box():
+    torch.manual_seed(0)
+    residual = ResidualDistanceField(2, hidden_dim=32, embedding_dim=32, distinct_embeddings=True).double()
+    scene = _scene([[-1.0, 0.0, 7.0], [2.5, 0.2, 10.0]], [[4.0, 1.5, 1.8], [4.0, 1.5, 1.8]], [0.2, -0.4], residual)
+    origins, directions, _ = _pixel_rays()
+    rays = torch.arange(0, WIDTH * HEIGHT, 11)
+    settings_ = dict(std=0.1, temperature=0.1, eikonal=False, near=0.0, far=20.0, coarse_samples=48, fine_samples=48)
+    renders = {}
+    for name, use_residual, margin in [("cuboid", False, None), ("exact", True, None), ("margin", True, 2.0)]:
+        with torch.no_grad():
+            renders[name] = scene.render(
+                origins[rays], directions[rays], use_residual=use_residual, residual_margin=margin,
+                generator=torch.Generator().manual_seed(3), **settings_,
+            )
+    assert (renders["exact"].labels - renders["margin"].labels).abs().max() < 0.02
+    # A positive residual only shrinks the instance: never more coverage than the bare box.
+    assert float(renders["exact"].opacity.sum()) < float(renders["cuboid"].opacity.sum())
+    assert (renders["exact"].opacity <= renders["cuboid"].opacity + 0.05).all()
+
+
+def test_render_gradients_are_finite_with_residual_and_eikonal():
+    torch.manual_seed(1)
+    residual = ResidualDistanceField(2, hidden_dim=16, embedding_dim=16, hidden_layers=2)
+    scene = _scene([[-1.0, 0.0, 7.0], [2.5, 0.2, 10.0]], [[4.0, 1.5, 1.8], [4.0, 1.5, 1.8]], [0.2, -0.4], residual)
+    scene = scene.float()
+    origins, directions, _ = _pixel_rays()
+    rays = torch.arange(0, WIDTH * HEIGHT, 5)
+    render = scene.render(
+        origins[rays].float(), directions[rays].float(), std=0.5, temperature=0.5, use_residual=True, eikonal=True,
+        cos_anneal_ratio=0.3, near=0.0, far=20.0, coarse_samples=32, fine_samples=32,
+        generator=torch.Generator().manual_seed(0), residual_margin=3.0,
+    )
+    (render.labels.sum() + render.eikonal).backward()
+    for name, parameter in scene.named_parameters():
+        assert parameter.grad is not None, name
+        assert torch.isfinite(parameter.grad).all(), name
+    assert float(scene.residual.embeddings.grad.abs().sum()) > 0

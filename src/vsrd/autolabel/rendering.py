@@ -168,4 +168,5 @@ def composite(
         >>> composite(torch.tensor([[0.5, 0.25]]), torch.tensor([[[1.0, 0.0], [0.0, 1.0]]]))
         tensor([[0.5000, 0.2500]])
     """
-    return torch.einsum("rs,rsc->rc", weights, values)
+    # A broadcast product: CPU einsum lowers this to R tiny batched matmuls, far slower.
+    return (weights[..., None] * values).sum(dim=-2)
