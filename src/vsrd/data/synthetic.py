@@ -47,6 +47,30 @@ from vsrd.data.synthetic_scene import (
 
 
 @dataclass(frozen=True)
+class Palette:
+    """Colours of the sky and the ground (linear RGB in [0, 1]) and the road markings' layout."""
+
+    horizon: tuple[float, float, float] = (0.78, 0.84, 0.90)
+    """Sky colour at the horizon; far surfaces fade towards it (haze)."""
+    zenith: tuple[float, float, float] = (0.33, 0.52, 0.84)
+    """Sky colour straight up."""
+    road: tuple[float, float, float] = (0.30, 0.30, 0.31)
+    """Asphalt albedo."""
+    marking: tuple[float, float, float] = (0.85, 0.85, 0.82)
+    """Lane-marking albedo."""
+    sidewalk: tuple[float, float, float] = (0.58, 0.56, 0.53)
+    """Sidewalk albedo."""
+    terrain: tuple[float, float, float] = (0.32, 0.40, 0.20)
+    """Terrain (grass) albedo beyond the sidewalk."""
+    marking_half_width: float = 0.08
+    """Half width of the painted lines (m)."""
+    dash_period: float = 9.0
+    """Centre-line dash period (m)."""
+    dash_length: float = 3.0
+    """Painted length of each centre-line dash (m)."""
+
+
+@dataclass(frozen=True)
 class SynthConfig:
     """What to generate. Every field has a default; the default scene is a 60-frame drive."""
 
@@ -103,6 +127,8 @@ class SynthConfig:
     does not depend on it."""
     scene: SceneConfig = field(default_factory=SceneConfig)
     """Street layout: road, parking, moving cars, props."""
+    palette: Palette = field(default_factory=Palette)
+    """Sky and ground colours, road markings."""
 
     @property
     def sequence_name(self) -> str:
@@ -139,16 +165,6 @@ class SynthSummary:
 # the scene and frames can be rendered in any order.
 _SCENE_STREAM, _POSE_STREAM, _MASK_STREAM, _PIXEL_STREAM = 0, 1, 2, 3
 
-HORIZON_COLOUR = np.array([0.78, 0.84, 0.90])
-ZENITH_COLOUR = np.array([0.33, 0.52, 0.84])
-ROAD_ALBEDO = np.array([0.30, 0.30, 0.31])
-MARKING_ALBEDO = np.array([0.85, 0.85, 0.82])
-SIDEWALK_ALBEDO = np.array([0.58, 0.56, 0.53])
-TERRAIN_ALBEDO = np.array([0.32, 0.40, 0.20])
-MARKING_HALF_WIDTH = 0.08
-"""Half width of painted lane lines (m)."""
-DASH_PERIOD, DASH_LENGTH = 9.0, 3.0
-"""Centre-line dashes: 3 m painted every 9 m."""
 
 
 def intrinsics(config: SynthConfig) -> tuple[np.ndarray, tuple[int, int]]:
@@ -320,10 +336,11 @@ class Renderer:
         towards_sun = np.einsum("ij,ij->i", solid_normals, solid_directions) * (solid_normals @ self.sun.astype(np.float32)) < 0
         shade = self.config.ambient + (1 - self.config.ambient) * np.where(towards_sun, cosine, 0.0)
         haze = (1.0 - np.exp(-distance[solid] / self.config.haze_distance)).astype(np.float32)[:, None]
-        colour[solid] = albedo[solid] * (shade[:, None] * (1 - haze)) + HORIZON_COLOUR.astype(np.float32) * haze
+        horizon, zenith = np.array(self.config.palette.horizon), np.array(self.config.palette.zenith)
+        colour[solid] = albedo[solid] * (shade[:, None] * (1 - haze)) + horizon.astype(np.float32) * haze
         sky = np.flatnonzero(~np.isfinite(distance))
         elevation = (np.clip(directions[sky, 2], 0.0, 1.0) ** 0.6).astype(np.float32)[:, None]
-        colour[sky] = HORIZON_COLOUR + (ZENITH_COLOUR - HORIZON_COLOUR) * elevation
+        colour[sky] = horizon + (zenith - horizon) * elevation
         levels = colour * 255.0 + self.config.pixel_noise * rng.standard_normal(colour.shape, dtype=np.float32)
         rgb = np.clip(np.rint(levels), 0, 255).astype(np.uint8).reshape(height, width, 3)
         return RenderedFrame(rgb, values.reshape(height, width), distance.reshape(height, width))
@@ -390,7 +407,7 @@ class Renderer:
 
     def _ground(self, origin, directions, distance, values, albedo, normals) -> None:
         """Intersect the rays with the ground plane z = 0 and fill road, sidewalk or terrain."""
-        scene_config = self.config.scene
+        scene_config, palette = self.config.scene, self.config.palette
         downward = directions[:, 2] < -1e-9
         ground_distance = np.full(len(directions), np.inf)
         ground_distance[downward] = -origin[2] / directions[downward, 2]
@@ -403,12 +420,12 @@ class Renderer:
             np.where(lateral < scene_config.sidewalk_outer, SEMANTIC_SIDEWALK, SEMANTIC_TERRAIN),
         )
         colour = np.where(
-            (semantic == SEMANTIC_ROAD)[:, None], ROAD_ALBEDO,
-            np.where((semantic == SEMANTIC_SIDEWALK)[:, None], SIDEWALK_ALBEDO, TERRAIN_ALBEDO),
+            (semantic == SEMANTIC_ROAD)[:, None], np.array(palette.road),
+            np.where((semantic == SEMANTIC_SIDEWALK)[:, None], np.array(palette.sidewalk), np.array(palette.terrain)),
         )
-        centre_line = (lateral < MARKING_HALF_WIDTH) & (np.mod(s, DASH_PERIOD) < DASH_LENGTH)
-        edge_line = np.abs(lateral - scene_config.lane_half_width) < MARKING_HALF_WIDTH
-        colour = np.where((centre_line | edge_line)[:, None], MARKING_ALBEDO, colour)
+        centre_line = (lateral < palette.marking_half_width) & (np.mod(s, palette.dash_period) < palette.dash_length)
+        edge_line = np.abs(lateral - scene_config.lane_half_width) < palette.marking_half_width
+        colour = np.where((centre_line | edge_line)[:, None], np.array(palette.marking), colour)
         distance[ground] = ground_distance[ground]
         values[ground] = semantic * INSTANCE_ID_FACTOR
         albedo[ground] = colour

@@ -57,6 +57,39 @@ class BodyType:
     hood_drop_fraction: float
 
 
+@dataclass(frozen=True)
+class CarGeometry:
+    """Proportions every body type shares (metres unless stated)."""
+
+    clearance_fraction: float = 0.55
+    """Underbody height as a fraction of the wheel radius."""
+    bumper_rise: tuple[float, float] = (0.18, 0.2)
+    """(rear, front) height of the bumper's lower edge above the underbody."""
+    underbody_chamfer: float = 0.35
+    """Length over which the underbody rises to the bumpers."""
+    bonnet_chamfer: float = 0.4
+    """Length over which the front top edge drops from the belt line to the bonnet."""
+    tail_chamfer: tuple[float, float] = (0.15, 0.08)
+    """(length, drop) of the rounded rear top edge."""
+    cabin_base_width_fraction: float = 0.94
+    """Width of the cabin's base as a fraction of the body width."""
+    cabin_overlap: float = 0.02
+    """The cabin's base sits this far inside the body (no gap at the belt line)."""
+    tyre_width: float = 0.22
+    """Tyre width."""
+    tyre_inset: float = 0.03
+    """Gap between a tyre's outer face and the body side."""
+    axle_overhang: tuple[float, float] = (0.45, 0.17)
+    """The front axle sits max(wheel radius + a, b * length) behind the front; the rear axle the
+    same plus :attr:`rear_axle_shift` ahead of the rear."""
+    rear_axle_shift: float = 0.05
+    """Extra rear overhang."""
+    wheel_sections: int = 20
+    """Polygon sides of a wheel."""
+    roof_normal_z: float = 0.9
+    """Cabin faces whose normal's z exceeds this are roof (paint); the others are windows."""
+
+
 BODY_TYPES: tuple[BodyType, ...] = (
     BodyType("sedan", (4.3, 4.9), (1.74, 1.86), (1.38, 1.50), 0.60, (-0.34, 0.20), (-0.22, 0.05), 0.80, (0.31, 0.34), 0.10),
     BodyType("hatchback", (3.7, 4.3), (1.66, 1.80), (1.42, 1.55), 0.58, (-0.46, 0.18), (-0.42, 0.02), 0.82, (0.29, 0.32), 0.10),
@@ -148,6 +181,28 @@ class SceneConfig:
     """Props and buildings extend this far behind the start and beyond the end (m)."""
     body_types: tuple[BodyType, ...] = field(default=BODY_TYPES)
     """The body types cars are drawn from (uniformly)."""
+    car_geometry: CarGeometry = field(default_factory=CarGeometry)
+    """Proportions shared by all body types."""
+    prop_clearance: float = 0.15
+    """Poles and trees keep this distance (m) from parked cars' footprints."""
+    pole_radius: tuple[float, float] = (0.08, 0.15)
+    """Range of pole radii (m)."""
+    pole_height: tuple[float, float] = (4.0, 8.0)
+    """Range of pole heights (m)."""
+    trunk_radius: tuple[float, float] = (0.15, 0.25)
+    """Range of tree-trunk radii (m)."""
+    trunk_height: tuple[float, float] = (2.3, 3.2)
+    """Range of the height (m) where a tree's crown starts."""
+    crown_radius: tuple[float, float] = (1.4, 2.4)
+    """Range of crown radii (m); each crown vertex is jittered by crown_jitter."""
+    crown_jitter: tuple[float, float] = (0.8, 1.2)
+    """Range of the random scale of each crown vertex (lumpy crowns)."""
+    building_depth: tuple[float, float] = (8.0, 14.0)
+    """Range of building depths (m)."""
+    building_gap: tuple[float, float] = (4.0, 15.0)
+    """Range of gap lengths between buildings (m)."""
+    wall_thickness: float = 0.3
+    """Thickness of front walls (m); they stand 0.5 m beyond the sidewalk's outer edge."""
 
 
 class Road:
@@ -311,40 +366,43 @@ def _hull(points: np.ndarray) -> trimesh.Trimesh:
     return trimesh.convex.convex_hull(points)
 
 
-def make_car_shape(body: BodyType, rng: np.random.Generator) -> CarShape:
+def make_car_shape(body: BodyType, rng: np.random.Generator, geometry: CarGeometry = CarGeometry()) -> CarShape:
     """A car-like, non-cuboid mesh: a lower body with sloped ends, a narrower tapered cabin and
     four wheels that touch the ground. The returned size is the mesh's tight box."""
     length, width, height = _uniform(rng, body.length), _uniform(rng, body.width), _uniform(rng, body.height)
     wheel_radius = _uniform(rng, body.wheel_radius)
-    clearance = 0.55 * wheel_radius
+    clearance = geometry.clearance_fraction * wheel_radius
     belt = body.belt_fraction * height
     half_l, half_w = length / 2, width / 2
     hood = belt - body.hood_drop_fraction * height
+    chamfer, (tail_length, tail_drop) = geometry.underbody_chamfer, geometry.tail_chamfer
     profile = [  # side profile (x, z) of the lower body, convex
-        (-half_l, clearance + 0.18), (-half_l + 0.35, clearance), (half_l - 0.35, clearance),
-        (half_l, clearance + 0.2), (half_l, hood), (half_l - 0.4, belt), (-half_l + 0.15, belt),
-        (-half_l, belt - 0.08),
+        (-half_l, clearance + geometry.bumper_rise[0]), (-half_l + chamfer, clearance), (half_l - chamfer, clearance),
+        (half_l, clearance + geometry.bumper_rise[1]), (half_l, hood), (half_l - geometry.bonnet_chamfer, belt),
+        (-half_l + tail_length, belt), (-half_l, belt - tail_drop),
     ]
     body_points = np.array([(x, y, z) for x, z in profile for y in (-half_w, half_w)])
-    cabin_half_base = 0.47 * width
+    cabin_half_base = 0.5 * geometry.cabin_base_width_fraction * width
     cabin_half_roof = 0.5 * body.roof_width_fraction * width
+    base_height = belt - geometry.cabin_overlap
     cabin_points = np.array(
-        [(body.cabin_base[i] * length, sign * cabin_half_base, belt - 0.02) for i in (0, 1) for sign in (-1, 1)]
+        [(body.cabin_base[i] * length, sign * cabin_half_base, base_height) for i in (0, 1) for sign in (-1, 1)]
         + [(body.cabin_roof[i] * length, sign * cabin_half_roof, height) for i in (0, 1) for sign in (-1, 1)]
     )
     body_mesh, cabin_mesh = _hull(body_points), _hull(cabin_points)
-    tyre_width = 0.22
-    axle_inset = max(wheel_radius + 0.45, 0.17 * length)
+    tyre_width = geometry.tyre_width
+    axle_inset = max(wheel_radius + geometry.axle_overhang[0], geometry.axle_overhang[1] * length)
+    axle_to_side = half_w - tyre_width / 2 - geometry.tyre_inset
     wheels = []
-    for x in (half_l - axle_inset, -half_l + axle_inset + 0.05):
+    for x in (half_l - axle_inset, -half_l + axle_inset + geometry.rear_axle_shift):
         for side in (-1, 1):
-            wheel = trimesh.creation.cylinder(radius=wheel_radius, height=tyre_width, sections=20)
-            wheel.apply_transform(rigid(np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]),
-                                        np.array([x, side * (half_w - tyre_width / 2 - 0.03), wheel_radius])))
+            wheel = trimesh.creation.cylinder(radius=wheel_radius, height=tyre_width, sections=geometry.wheel_sections)
+            axis_along_y = np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]])
+            wheel.apply_transform(rigid(axis_along_y, np.array([x, side * axle_to_side, wheel_radius])))
             wheels.append(wheel)
     paint = np.array(CAR_COLOURS[int(rng.integers(len(CAR_COLOURS)))])
     cabin_albedo = np.where(
-        (cabin_mesh.face_normals[:, 2] > 0.9)[:, None], paint[None], np.array(WINDOW_ALBEDO)[None]
+        (cabin_mesh.face_normals[:, 2] > geometry.roof_normal_z)[:, None], paint[None], np.array(WINDOW_ALBEDO)[None]
     )
     meshes = [body_mesh, cabin_mesh, *wheels]
     albedo = np.concatenate(
@@ -402,7 +460,7 @@ def build_scene(config: SceneConfig, frames: int, parked_cars: int, moving_cars:
     poses = camera_poses(road, frames, config)
     cars: list[Car] = []
     footprints: list[_Footprint] = []
-    shapes = [make_car_shape(config.body_types[int(rng.integers(len(config.body_types)))], rng)
+    shapes = [make_car_shape(config.body_types[int(rng.integers(len(config.body_types)))], rng, config.car_geometry)
               for _ in range(parked_cars + moving_cars)]
 
     groups: dict[tuple[int, bool], list[int]] = {}
@@ -459,7 +517,7 @@ def _scenery(road: Road, config: SceneConfig, rng: np.random.Generator, cars: li
         while s < end:
             length = _uniform(rng, config.building_length)
             parts += _building(road, config, rng, side, s, length)
-            s += length + (float(rng.uniform(4.0, 15.0)) if rng.uniform() < config.building_gap_probability else 0.0)
+            s += length + (_uniform(rng, config.building_gap) if rng.uniform() < config.building_gap_probability else 0.0)
     return parts
 
 
@@ -472,8 +530,8 @@ def _along(rng: np.random.Generator, start: float, end: float, spacing: tuple[fl
     return parts
 
 
-def _clear(footprint: _Footprint, cars: list[_Footprint]) -> bool:
-    return not any(footprint.overlaps(car, margin=0.15) for car in cars)
+def _clear(footprint: _Footprint, cars: list[_Footprint], margin: float) -> bool:
+    return not any(footprint.overlaps(car, margin=margin) for car in cars)
 
 
 def _placed(mesh: trimesh.Trimesh, road: Road, s: float, d: float, yaw: float = 0.0) -> trimesh.Trimesh:
@@ -487,9 +545,9 @@ def _solid(mesh: trimesh.Trimesh, semantic: int, albedo: tuple[float, float, flo
 
 
 def _pole(road: Road, config: SceneConfig, rng: np.random.Generator, side: int, s: float, cars: list[_Footprint]) -> list[Part]:
-    radius, height = float(rng.uniform(0.08, 0.15)), float(rng.uniform(4.0, 8.0))
+    radius, height = _uniform(rng, config.pole_radius), _uniform(rng, config.pole_height)
     d = side * _uniform(rng, config.prop_lateral)
-    if not _clear(_Footprint(s - radius, s + radius, d - radius, d + radius), cars):
+    if not _clear(_Footprint(s - radius, s + radius, d - radius, d + radius), cars, config.prop_clearance):
         return []
     pole = trimesh.creation.cylinder(radius=radius, height=height, sections=12)
     pole.apply_translation((0.0, 0.0, height / 2))
@@ -497,15 +555,16 @@ def _pole(road: Road, config: SceneConfig, rng: np.random.Generator, side: int, 
 
 
 def _tree(road: Road, config: SceneConfig, rng: np.random.Generator, side: int, s: float, cars: list[_Footprint]) -> list[Part]:
-    trunk_radius, trunk_height = float(rng.uniform(0.15, 0.25)), float(rng.uniform(2.3, 3.2))
-    crown_radius = float(rng.uniform(1.4, 2.4))
+    trunk_radius, trunk_height = _uniform(rng, config.trunk_radius), _uniform(rng, config.trunk_height)
+    crown_radius = _uniform(rng, config.crown_radius)
     d = side * _uniform(rng, config.prop_lateral)
-    if not _clear(_Footprint(s - trunk_radius, s + trunk_radius, d - trunk_radius, d + trunk_radius), cars):
+    trunk_footprint = _Footprint(s - trunk_radius, s + trunk_radius, d - trunk_radius, d + trunk_radius)
+    if not _clear(trunk_footprint, cars, config.prop_clearance):
         return []
     trunk = trimesh.creation.cylinder(radius=trunk_radius, height=trunk_height + 0.5, sections=10)
     trunk.apply_translation((0.0, 0.0, (trunk_height + 0.5) / 2))
     crown = trimesh.creation.icosphere(subdivisions=1, radius=crown_radius)
-    crown.vertices *= rng.uniform(0.8, 1.2, size=crown.vertices.shape)
+    crown.vertices *= rng.uniform(config.crown_jitter[0], config.crown_jitter[1], size=crown.vertices.shape)
     crown = _hull(crown.vertices)
     crown.apply_translation((0.0, 0.0, trunk_height + 0.8 * crown_radius))
     green = (0.12 + 0.08 * float(rng.uniform()), 0.30 + 0.1 * float(rng.uniform()), 0.10)
@@ -517,7 +576,7 @@ def _tree(road: Road, config: SceneConfig, rng: np.random.Generator, side: int, 
 
 def _building(road: Road, config: SceneConfig, rng: np.random.Generator, side: int, s: float, length: float) -> list[Part]:
     front = _uniform(rng, config.building_setback)
-    depth, height = float(rng.uniform(8.0, 14.0)), _uniform(rng, config.building_height)
+    depth, height = _uniform(rng, config.building_depth), _uniform(rng, config.building_height)
     tone = float(rng.uniform(0.45, 0.85))
     colour = (tone, tone * float(rng.uniform(0.85, 1.0)), tone * float(rng.uniform(0.75, 0.95)))
     block = trimesh.creation.box(extents=(length, depth, height))
@@ -525,7 +584,7 @@ def _building(road: Road, config: SceneConfig, rng: np.random.Generator, side: i
     parts = [_solid(_placed(block, road, s + length / 2, side * (front + depth / 2)), SEMANTIC_BUILDING, colour)]
     if rng.uniform() < config.wall_probability:
         wall_height = _uniform(rng, config.wall_height)
-        wall = trimesh.creation.box(extents=(length, 0.3, wall_height))
+        wall = trimesh.creation.box(extents=(length, config.wall_thickness, wall_height))
         wall.apply_translation((0.0, 0.0, wall_height / 2))
         wall_d = side * (config.sidewalk_outer + 0.5)
         parts.append(_solid(_placed(wall, road, s + length / 2, wall_d), SEMANTIC_WALL, (0.55, 0.50, 0.46)))
