@@ -199,14 +199,8 @@ def evaluate_frames(
                     buckets, flags, metric, overlap, counted, config.recall_steps
                 )
                 for recall_set in config.recall_sets:
-                    value = (
-                        None
-                        if precision is None
-                        else float(100.0 * precision[RECALL_SET_STEPS[recall_set]].mean())
-                    )
-                    ap[recall_set][metric].setdefault(overlap_key(overlap), {})[
-                        difficulty.name
-                    ] = value
+                    by_difficulty = ap[recall_set][metric].setdefault(overlap_key(overlap), {})
+                    by_difficulty[difficulty.name] = _average_precision(precision, recall_set)
     return EvaluationResult(
         class_name=config.class_name,
         ap=ap,
@@ -589,6 +583,13 @@ def _counts_at_thresholds(
         leftover &= ~(bucket.in_dontcare > overlap)[:, None, :]
     false_positives = leftover.sum(axis=(0, 2))
     return true_positives, false_positives
+
+
+def _average_precision(precision: np.ndarray | None, recall_set: str) -> float | None:
+    """AP in percent from the 41 monotone precisions: the mean over the recall set's steps."""
+    if precision is None:
+        return None
+    return float(100.0 * precision[RECALL_SET_STEPS[recall_set]].mean())
 
 
 def _interpolated_precision(
