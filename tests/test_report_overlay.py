@@ -170,3 +170,23 @@ def test_segment_clipping_to_the_image(start, end, expected):
         assert clipped is None
     else:
         np.testing.assert_allclose(np.array(clipped), np.array(expected, float))
+
+
+def test_labels_move_away_from_labels_already_written():
+    from vsrd.report.overlay import place_label
+
+    first = place_label((20, 10), (30, 40), -10, (200, 100), [])
+    assert first == (30, 40, 50, 50)
+    second = place_label((20, 10), (35, 42), -10, (200, 100), [first])
+    assert second == (35, 22, 55, 32)  # 42..52 and 32..42 overlap 40..50; 22..32 is free
+    # Kept inside the image: an anchor off the top-right corner is pulled in.
+    assert place_label((20, 10), (195, -30), -10, (200, 100), []) == (180, 0, 200, 10)
+
+
+def test_close_boxes_get_separate_score_labels():
+    boxes = [DrawnBox(np.array([x, 0.0, 20.0]), np.array([1.0, 1.5, 1.0]), 0.0, 0.5) for x in (0.0, 0.1, 0.2)]
+    picture = draw_overlay(_black(), INTRINSICS, [BoxLayer("a", RED, boxes)], PLAIN)
+    top = int(min(_geometry_box_2d(b)[1] for b in boxes))
+    # Three stacked labels (dark background boxes with red text) above the boxes.
+    text_rows = np.flatnonzero(picture[:top, :, 0].max(axis=1) > 100)
+    assert text_rows.max() - text_rows.min() > 2 * 12

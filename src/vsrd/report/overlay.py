@@ -84,9 +84,15 @@ def draw_overlay(
     if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 image, got {image.shape} {image.dtype}")
     canvas = np.ascontiguousarray(image.copy())
+    scores = []
     for layer in layers:
         for box in layer.boxes:
-            _draw_box(canvas, intrinsics, box, layer, style)
+            extent = _draw_box(canvas, intrinsics, box, layer, style)
+            if box.score is not None and extent is not None:
+                scores.append((f"{box.score:.{style.score_digits}f}", extent, layer))
+    occupied: list[tuple[int, int, int, int]] = []
+    for text, extent, layer in scores:
+        occupied.append(_draw_text(canvas, text, extent, layer, style, occupied))
     if style.legend and layers:
         _draw_legend(canvas, layers, style)
     return canvas
@@ -94,7 +100,8 @@ def draw_overlay(
 
 def _draw_box(
     canvas: np.ndarray, intrinsics: np.ndarray, box: DrawnBox, layer: BoxLayer, style: OverlayStyle
-) -> None:
+) -> tuple[float, float, float, float] | None:
+    """Draw one box's visible edges; returns the extent (x1, y1, x2, y2) of what was drawn."""
     edges, diagonals = projected_segments(box, intrinsics, style.near)
     height, width = canvas.shape[:2]
     drawn = []
@@ -112,10 +119,10 @@ def _draw_box(
             cv2.LINE_AA,
             SUBPIXEL_BITS,
         )
-    if box.score is not None and drawn:
-        points = np.array(drawn)
-        text = f"{box.score:.{style.score_digits}f}"
-        _draw_text(canvas, text, points[:, 0].min(), points[:, 1], layer, style)
+    if not drawn:
+        return None
+    points = np.array(drawn)
+    return (points[:, 0].min(), points[:, 1].min(), points[:, 0].max(), points[:, 1].max())
 
 
 def _fixed_point(point: np.ndarray) -> tuple[int, int]:
@@ -123,24 +130,58 @@ def _fixed_point(point: np.ndarray) -> tuple[int, int]:
     return (int(round(point[0] * scale)), int(round(point[1] * scale)))
 
 
+def place_label(
+    size: tuple[int, int],
+    anchor: tuple[float, float],
+    step: int,
+    image_size: tuple[int, int],
+    occupied: list[tuple[int, int, int, int]],
+    tries: int = 8,
+) -> tuple[int, int, int, int]:
+    """A label rectangle ``(x1, y1, x2, y2)`` of ``size`` (w, h) pixels, inside the image, whose
+    top-left starts at ``anchor`` and moves by ``step`` rows (negative = up) until it overlaps no
+    ``occupied`` rectangle (after ``tries`` moves it stays where it is)."""
+    width, height = image_size
+    label_width, label_height = size
+    x = int(np.clip(anchor[0], 0, max(width - label_width, 0)))
+    y = int(anchor[1])
+    for _ in range(tries + 1):
+        top = int(np.clip(y, 0, max(height - label_height, 0)))
+        rectangle = (x, top, x + label_width, top + label_height)
+        if not any(_overlap(rectangle, other) for other in occupied):
+            return rectangle
+        y += step
+    return rectangle
+
+
+def _overlap(a: tuple[int, int, int, int], b: tuple[int, int, int, int]) -> bool:
+    return a[0] < b[2] and b[0] < a[2] and a[1] < b[3] and b[1] < a[3]
+
+
 def _draw_text(
-    canvas: np.ndarray, text: str, left: float, rows: np.ndarray, layer: BoxLayer, style: OverlayStyle
-) -> None:
-    """Write ``text`` at the box's left edge, just above its top (or below its bottom when the
-    layer says so), kept inside the image."""
+    canvas: np.ndarray,
+    text: str,
+    extent: tuple[float, float, float, float],
+    layer: BoxLayer,
+    style: OverlayStyle,
+    occupied: list[tuple[int, int, int, int]],
+) -> tuple[int, int, int, int]:
+    """Write ``text`` at the box's left edge just above its top (or below its bottom when the
+    layer says so), moved away from labels already written; returns the label's rectangle."""
     font = cv2.FONT_HERSHEY_SIMPLEX
-    colour = layer.colour
     (text_width, text_height), baseline = cv2.getTextSize(
         text, font, style.font_scale, style.text_thickness
     )
+    size = (text_width + 2, text_height + baseline + 3)
+    below = layer.score_below
+    anchor = (extent[0], extent[3] + 2 if below else extent[1] - size[1] - 1)
+    step = size[1] if below else -size[1]
     height, width = canvas.shape[:2]
-    baseline_row = rows.max() + text_height + 4 if layer.score_below else rows.min() - 3
-    x = int(np.clip(left, 0, max(width - text_width - 2, 0)))
-    y = int(np.clip(baseline_row, text_height + 2, max(height - baseline - 1, text_height + 2)))
-    cv2.rectangle(
-        canvas, (x, y - text_height - 2), (x + text_width + 2, y + baseline), style.text_background, -1
-    )
-    cv2.putText(canvas, text, (x + 1, y), font, style.font_scale, colour, style.text_thickness, cv2.LINE_AA)
+    x1, y1, x2, y2 = place_label(size, anchor, step, (width, height), occupied)
+    cv2.rectangle(canvas, (x1, y1), (x2, y2), style.text_background, -1)
+    cv2.putText(canvas, text, (x1 + 1, y1 + text_height + 1), font, style.font_scale, layer.colour,
+                style.text_thickness, cv2.LINE_AA)
+    return (x1, y1, x2, y2)
 
 
 def _draw_legend(canvas: np.ndarray, layers: list[BoxLayer], style: OverlayStyle) -> None:
