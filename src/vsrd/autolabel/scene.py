@@ -178,7 +178,8 @@ class SilhouetteScene(nn.Module):
         (metres, no gradient through them), one section between each consecutive pair.
 
         The SDF is evaluated at section midpoints; its gradient there (autograd, with a graph
-        when gradients are enabled) gives the cosine of the cos-anneal trick and the eikonal term.
+        when gradients are enabled) gives the normal whose cosine with the ray enters the
+        cos-anneal trick, and the eikonal term.
         """
         union = soft_union if soft else hard_union
         distances = distances.detach()
@@ -193,7 +194,10 @@ class SilhouetteScene(nn.Module):
             (gradient,) = torch.autograd.grad(
                 scene_sdf.sum(), points, create_graph=building_graph
             )
-        cosine = (gradient * directions[:, None, :]).sum(dim=-1)
+        # Cosine with the unit normal (as the released code; NeuS itself uses the raw gradient,
+        # which differs where the soft union or the residual make |grad f| != 1).
+        normals = nn.functional.normalize(gradient, dim=-1)
+        cosine = (normals * directions[:, None, :]).sum(dim=-1)
         start_sdf, end_sdf = rendering.section_sdf_estimates(
             scene_sdf, cosine, deltas, cos_anneal_ratio
         )
