@@ -146,10 +146,17 @@ def unproject_centre(
 def decode_box2d(
     cell_xy: Float[Tensor, "*batch 2"], ltrb: Float[Tensor, "*batch 4"]
 ) -> Float[Tensor, "*batch 4"]:
-    """2D box (x1, y1, x2, y2) in input pixels from a cell and signed edge distances in cells."""
+    """2D box (x1, y1, x2, y2) in input pixels from a cell and signed edge distances in cells.
+
+    Edges are ordered (x1 <= x2, y1 <= y2) even where the distances cross (an untrained head).
+    """
     left, top, right, bottom = ltrb.unbind(-1)
     x, y = cell_xy[..., 0], cell_xy[..., 1]
-    corners = torch.stack([x - left, y - top, x + right, y + bottom], dim=-1)
+    xs = torch.stack([x - left, x + right], dim=-1)
+    ys = torch.stack([y - top, y + bottom], dim=-1)
+    corners = torch.stack(
+        [xs.amin(dim=-1), ys.amin(dim=-1), xs.amax(dim=-1), ys.amax(dim=-1)], dim=-1
+    )
     return cell_to_pixel(corners)
 
 
@@ -277,7 +284,7 @@ def encode_targets(
     centre, size, yaw = centre[order], size[order], yaw[order]
     box2d, confidence = box2d[order], confidence[order]
 
-    projected = pixel_to_cell(project_points(centre[:, None, :], intrinsics)[:, 0, :])
+    projected = pixel_to_cell(project_points(centre, intrinsics))
     limits = torch.tensor([cells_w - 1, cells_h - 1], dtype=dtype)
     cell = torch.minimum(torch.floor(projected).clamp(min=0), limits)
     box_cells = pixel_to_cell(box2d)

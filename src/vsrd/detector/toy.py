@@ -72,7 +72,8 @@ def draw_boxes(
     image[:] = config.background
     ids = np.zeros((height, width), dtype=np.uint16)
     corners = box_corners(torch.from_numpy(centres), torch.from_numpy(sizes), torch.from_numpy(yaws))
-    pixels = project_points(corners, torch.from_numpy(intrinsics)[None]).numpy()
+    camera = torch.from_numpy(intrinsics).expand(len(centres), 3, 3)
+    pixels = project_points(corners, camera).numpy()
     corners = corners.numpy()
     faces = []
     for car in range(len(centres)):
@@ -114,7 +115,7 @@ def write_toy_sequence(
         pose_lines.append(" ".join([str(frame), *(f"{v:.6f}" for v in pose.ravel())]))
         boxes, valid = projected_box_2d(
             box_corners(torch.from_numpy(centres), torch.from_numpy(sizes), torch.from_numpy(yaws)),
-            torch.from_numpy(intrinsics)[None], config.image_size,
+            torch.from_numpy(intrinsics).expand(count, 3, 3), config.image_size,
         )
         objects = [
             kitti_object_from_box(centres[k], sizes[k], float(yaws[k]), tuple(boxes[k].tolist()))
