@@ -290,3 +290,26 @@ def test_render_gradients_are_finite_with_residual_and_eikonal():
         assert parameter.grad is not None, name
         assert torch.isfinite(parameter.grad).all(), name
     assert float(scene.residual.embeddings.grad.abs().sum()) > 0
+
+
+def test_render_rejects_too_few_coarse_samples():
+    scene = _scene([[0.0, 0.0, 8.0]], [[4.0, 1.5, 1.8]], [0.0])
+    origins, directions, _ = _pixel_rays()
+    with pytest.raises(ValueError, match="coarse samples"):
+        scene.render(
+            origins[:4], directions[:4], near=0.0, far=10.0, coarse_samples=1, fine_samples=4, std=0.1,
+            temperature=0.1, use_residual=False, eikonal=False,
+        )
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_render_on_cuda_with_a_cuda_generator_matches_cpu_shapes():
+    scene = _scene([[0.5, 0.3, 8.0]], [[4.0, 1.5, 1.8]], [0.5], ResidualDistanceField(1).double()).cuda()
+    origins, directions, _ = _pixel_rays()
+    render = scene.render(
+        origins.cuda(), directions.cuda(), std=0.05, use_residual=True, eikonal=True,
+        generator=torch.Generator(device="cuda").manual_seed(0), residual_margin=2.0, **RENDER,
+    )
+    (render.labels.sum() + render.eikonal).backward()
+    assert render.labels.shape == (WIDTH * HEIGHT, 1) and render.labels.is_cuda
+    assert torch.isfinite(scene.boxes.location.grad).all()

@@ -34,17 +34,20 @@ def stratified_samples(
 
     ``t_i = near + (i + u_i) (far - near) / S`` with ``u_i ~ U[0, 1)`` (or 0.5); sorted.
 
+    The generator, if given, must live on ``device``.
+
     Example:
         >>> stratified_samples(1, 4, 0.0, 4.0, perturb=False)
         tensor([[0.5000, 1.5000, 2.5000, 3.5000]])
     """
     if not far > near:
         raise ValueError(f"far ({far}) must exceed near ({near})")
+    if num_samples < 1:
+        raise ValueError(f"need at least one sample per ray, got {num_samples}")
     step = (far - near) / num_samples
     lower = near + step * torch.arange(num_samples, dtype=dtype, device=device)
     if perturb:
-        jitter = torch.rand(num_rays, num_samples, generator=generator, dtype=dtype)
-        jitter = jitter.to(device)
+        jitter = torch.rand(num_rays, num_samples, generator=generator, dtype=dtype, device=device)
     else:
         jitter = torch.full((num_rays, num_samples), 0.5, dtype=dtype, device=device)
     return lower + step * jitter
@@ -82,8 +85,9 @@ def sample_pdf(
         quantiles = (torch.arange(num_samples, dtype=bins.dtype, device=bins.device) + 0.5)
         uniform = (quantiles / num_samples).expand(num_rays, num_samples).contiguous()
     else:
-        uniform = torch.rand(num_rays, num_samples, generator=generator, dtype=bins.dtype)
-        uniform = uniform.to(bins.device).sort(dim=-1).values
+        uniform = torch.rand(
+            num_rays, num_samples, generator=generator, dtype=bins.dtype, device=bins.device
+        ).sort(dim=-1).values
     upper = torch.searchsorted(cdf, uniform, right=True).clamp(1, cdf.shape[-1] - 1)
     lower = upper - 1
     cdf_low, cdf_high = cdf.gather(-1, lower), cdf.gather(-1, upper)

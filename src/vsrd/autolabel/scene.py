@@ -138,6 +138,8 @@ class SilhouetteScene(nn.Module):
             perturb: jitter the coarse samples.
             generator: random source of the jitter and of the fine samples.
         """
+        if coarse_samples < 2:
+            raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
         union = soft_union if soft else hard_union
         num_rays = origins.shape[0]
         coarse = rendering.stratified_samples(
