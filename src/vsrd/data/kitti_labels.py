@@ -86,7 +86,7 @@ def parse_kitti_line(line: str, where: str = "<string>") -> KittiObject:
     if not all(math.isfinite(v) for v in numbers):
         raise LabelFormatError(f"{where}: NaN or infinite value")
     truncation, occlusion, alpha, x1, y1, x2, y2, h, w, l, x, y, z, ry = numbers[:14]
-    if min(h, w, l) <= 0:
+    if min(h, w, l) <= 0 and fields[0] != "DontCare":  # KITTI writes DontCare with -1 sizes
         raise LabelFormatError(f"{where}: non-positive size h={h} w={w} l={l}")
     return KittiObject(
         type=fields[0],
