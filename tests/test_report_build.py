@@ -42,9 +42,12 @@ def test_report_pictures_exist_and_have_their_sizes(scene, tmp_path):
                              evaluation=scene.evaluation_path, config=SMALL)
     assert page_path == tmp_path / "report" / "index.html"
     sizes = _sizes(page_path)
-    assert len(sizes) == 4 * len(scene.target_frames)
+    assert len(sizes) == 6 * len(scene.target_frames)  # 4 pictures + 2 group overlays each
     stem = f"{scene.target_frames[0]:010d}"
     assert sizes[f"images/{stem}_overlay.png"] == (WIDTH, HEIGHT)
+    # Target 2's group is frames 0..4: the overlays of its ends.
+    assert sizes[f"images/{stem}_group_{0:010d}.png"] == (WIDTH, HEIGHT)
+    assert sizes[f"images/{stem}_group_{4:010d}.png"] == (WIDTH, HEIGHT)
     assert sizes[f"images/{stem}_masks.png"] == (WIDTH // 4 * 4, 2 * (HEIGHT // 4 * 4) + 4)
     assert sizes[f"images/{stem}_bev.png"] == (150, 150)
     assert sizes[f"images/{stem}_diagnostics.png"] == (200, 100)
@@ -84,7 +87,7 @@ def test_a_target_with_a_broken_image_gets_a_note_and_the_rest_is_drawn(scene, t
     page_path = build_report(sequence, scene.labels_dir, tmp_path / "out", config=SMALL)
     page = page_path.read_text()
     assert page.count('<p class="note">') == 1 and f"{scene.target_frames[0]:010d}.png" in page
-    assert len(_sizes(page_path)) == 4
+    assert len(_sizes(page_path)) == 6  # the other target, untouched
 
 
 def test_nothing_to_show_is_an_error(scene, tmp_path):

@@ -57,6 +57,8 @@ class ReportConfig:
         mask_renderer: how masks are rendered from a target record: ``"cuboids"`` = exact
             silhouettes of the boxes (fast), ``"scene"`` = the auto-labeler's NeuS renderer on the
             record's cuboids (soft labels as the optimiser saw them; slow on CPU).
+        group_overlays: overlays of this many other frames of each target's group, spread over
+            the group (0 = none).
         ego_path_window: without a target record, the ego path spans the target frame +- this
             many sequence frames.
         page_name: file name of the page.
@@ -67,6 +69,7 @@ class ReportConfig:
     bev: BevStyle = field(default_factory=BevStyle)
     diagnostics: DiagnosticsStyle = field(default_factory=DiagnosticsStyle)
     mask_renderer: Literal["cuboids", "scene"] = "cuboids"
+    group_overlays: int = 2
     ego_path_window: int = 10
     page_name: str = "index.html"
 
@@ -205,17 +208,20 @@ def _target_section(inputs: _Inputs, frame: int, record: TargetRecord | None) ->
     return section
 
 
-def _fill_section(
-    inputs: _Inputs, frame: int, stem: str, record: TargetRecord | None, section: Section
-) -> None:
-    sequence, config = inputs.sequence, inputs.config
+def _frame_layers(
+    inputs: _Inputs, frame: int, record: TargetRecord | None
+) -> tuple[list[BoxLayer], list[DrawnBox] | None, list[DrawnBox] | None, list[DrawnBox] | None]:
+    """Box layers of one frame (ground truth, pseudo labels, predictions, whichever exist) and
+    the three box lists (None = not available). Without a label file, a target frame falls back
+    to its record's boxes."""
+    stem = f"{frame:010d}"
     pseudo = _boxes_from_file(inputs.label_folder and inputs.label_folder / f"{stem}.txt")
-    if pseudo is None and record is not None:
+    if pseudo is None and record is not None and record.target_frame == frame:
         pseudo = [box.in_camera() for box in record.boxes]
     predictions = _boxes_from_file(inputs.prediction_folder and inputs.prediction_folder / f"{stem}.txt")
     truth = None
     if inputs.ground_truth is not None:
-        labels, _, _ = frame_ground_truth(sequence, inputs.ground_truth, frame)
+        labels, _, _ = frame_ground_truth(inputs.sequence, inputs.ground_truth, frame)
         truth = [box_from_kitti(obj) for obj in labels]
     layers = [BoxLayer("ground truth", GROUND_TRUTH_COLOUR, truth)] if truth is not None else []
     if pseudo is not None:
@@ -223,6 +229,14 @@ def _fill_section(
     if predictions is not None:
         layers.append(BoxLayer("predictions", PREDICTION_COLOUR, predictions,
                                score_below=True, fill_by_score=False))
+    return layers, pseudo, predictions, truth
+
+
+def _fill_section(
+    inputs: _Inputs, frame: int, stem: str, record: TargetRecord | None, section: Section
+) -> None:
+    sequence, config = inputs.sequence, inputs.config
+    layers, pseudo, predictions, truth = _frame_layers(inputs, frame, record)
     section.facts.extend(_facts(record, pseudo, predictions, truth))
 
     overlay = draw_overlay(sequence.image(frame), sequence.intrinsics, layers, config.overlay)
@@ -243,6 +257,26 @@ def _fill_section(
         diagnostics = draw_diagnostics(record, config.diagnostics)
         section.pictures.append(Picture(_save(inputs, diagnostics, f"{stem}_diagnostics.png"),
                                         "loss curves and confidence per instance"))
+        _add_group_overlays(inputs, record, section)
+
+
+def _add_group_overlays(inputs: _Inputs, record: TargetRecord, section: Section) -> None:
+    """Overlays of a few other frames of the target's group (labels carried there by the poses),
+    spread over the group; a frame that cannot be drawn gets a note."""
+    available = set(inputs.sequence.frame_indices)
+    others = [f for f in record.group_frames if f != record.target_frame and f in available]
+    for frame in spread(others, inputs.config.group_overlays):
+        try:
+            layers, _, _, _ = _frame_layers(inputs, frame, record)
+            overlay = draw_overlay(inputs.sequence.image(frame), inputs.sequence.intrinsics, layers,
+                                   inputs.config.overlay)
+        except (DataError, LabelFormatError, FileNotFoundError, OSError) as error:
+            log.warning("report: group frame %d of target %d: %s", frame, record.target_frame, error)
+            section.notes.append(f"group frame {frame} not drawn: {error}")
+            continue
+        name = f"{record.target_frame:010d}_group_{frame:010d}.png"
+        section.pictures.append(Picture(_save(inputs, overlay, name),
+                                        f"frame {frame} of the target's group: boxes carried by the poses"))
 
 
 def _facts(
