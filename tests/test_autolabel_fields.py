@@ -189,8 +189,9 @@ def test_residual_field_layout_bounds_and_symmetry():
     residual = field(points)
     assert residual.shape == (3, 50)
     assert (residual > 0).all() and (residual < 1).all()
-    mirrored = points * torch.tensor([-1.0, 1.0, 1.0])
-    torch.testing.assert_close(field(mirrored), residual)
+    # Left-right symmetry: the width axis (local z) is mirrored, front/back (local x) is not.
+    torch.testing.assert_close(field(points * torch.tensor([1.0, 1.0, -1.0])), residual)
+    assert not torch.allclose(field(points * torch.tensor([-1.0, 1.0, 1.0])), residual, atol=1e-4)
     # Shared initial embedding: every instance starts with the same field.
     shared = field(points[1:2].expand(3, -1, -1))
     torch.testing.assert_close(shared[0], residual[1])
@@ -198,6 +199,11 @@ def test_residual_field_layout_bounds_and_symmetry():
     assert torch.equal(field.embeddings[0], field.embeddings[2])
     distinct = ResidualDistanceField(2, distinct_embeddings=True)
     assert not torch.equal(distinct.embeddings[0], distinct.embeddings[1])
+
+
+def test_residual_field_rejects_a_bad_mirror_axis():
+    with pytest.raises(ValueError, match="mirror_axis"):
+        ResidualDistanceField(1, mirror_axis=3)
 
 
 def test_residual_field_masked_evaluation_matches_full_where_selected():

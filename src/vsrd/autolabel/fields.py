@@ -169,8 +169,9 @@ class ResidualDistanceField(nn.Module):
     its box, from an MLP whose weights a shared hypernetwork regresses from the instance's
     embedding (paper Sec. 3.1.4, released-code details in DESIGN.md).
 
-    Input of the per-instance MLP: the box-local point with x mirrored (``|x|``, the symmetric
-    shape prior), divided by ``distance_scale`` metres and sinusoidally encoded (``octaves``).
+    Input of the per-instance MLP: the box-local point mirrored across the car's plane of
+    left-right symmetry (the symmetric shape prior: ``|z|``, since local z is the width axis here;
+    the released code writes ``|x|`` because its local x is the width axis), divided by ``distance_scale`` metres and sinusoidally encoded (``octaves``).
     MLP: ``6*octaves -> field_hidden_dim x field_hidden_layers -> 1``, LayerNorm (no affine) +
     GELU after every hidden layer. Output: ``sigmoid(out - 1)``, in (0, 1) m.
     Hypernetwork: ``embedding_dim -> hidden_dim x hidden_layers -> #MLP weights`` with
@@ -191,6 +192,7 @@ class ResidualDistanceField(nn.Module):
         distance_scale: float = 100.0,
         output_offset: float = 1.0,
         distinct_embeddings: bool = False,
+        mirror_axis: int = 2,
     ) -> None:
         """
         Args:
@@ -199,8 +201,13 @@ class ResidualDistanceField(nn.Module):
             output_offset: the residual is ``sigmoid(out - output_offset)``.
             distinct_embeddings: False (the released code): every instance starts from one shared
                 random embedding; True: an independent random embedding each.
+            mirror_axis: local axis whose sign the field ignores (2 = width, the left-right
+                symmetry of a car; 0 would mirror front and back).
         """
         super().__init__()
+        if mirror_axis not in (0, 1, 2):
+            raise ValueError(f"mirror_axis must be 0, 1 or 2, got {mirror_axis}")
+        self.mirror_axis = mirror_axis
         self.octaves = octaves
         self.distance_scale = distance_scale
         self.output_offset = output_offset
@@ -254,7 +261,11 @@ class ResidualDistanceField(nn.Module):
         self, local_points: Float[Tensor, "P 3"], weights: Float[Tensor, " W"]
     ) -> Float[Tensor, " P"]:
         """One instance's MLP on its box-local points."""
-        mirrored = torch.cat([local_points[:, :1].abs(), local_points[:, 1:]], dim=-1)
+        axis = self.mirror_axis
+        mirrored = torch.cat(
+            [local_points[:, :axis], local_points[:, axis : axis + 1].abs(), local_points[:, axis + 1 :]],
+            dim=-1,
+        )
         features = positional_encoding(mirrored / self.distance_scale, self.octaves)
         weights = weights.to(features.dtype)
         offset = 0
