@@ -1,6 +1,6 @@
 """Benchmark: wall time of ``generate_sequence`` for the default 60-frame full-resolution scene.
 
-Run: ``python bench/synth_speed.py [--frames 60] [--half-resolution] [--repeats 1]``. Prints one
+Run: ``python bench/synth_speed.py [--frames 60] [--half-resolution] [--workers 2] [--repeats 1]``. Prints one
 markdown table row per run (results go in bench/synth_speed.md with the machine and date).
 """
 
@@ -23,22 +23,23 @@ def main() -> None:
     parser.add_argument("--half-resolution", action="store_true")
     parser.add_argument("--repeats", type=int, default=1)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--workers", type=int, default=SynthConfig().workers)
     arguments = parser.parse_args()
     config = dataclasses.replace(
         SynthConfig(), frames=arguments.frames, half_resolution=arguments.half_resolution,
-        seed=arguments.seed, progress=False,
+        seed=arguments.seed, workers=arguments.workers, progress=False,
     )
     print(f"# {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs visible, "
           f"load average {os.getloadavg()[0]:.2f}")
-    print("| frames | resolution | cars (moving) | wall s | s/frame | CPU s |")
-    print("|---|---|---|---|---|---|")
+    print("| frames | resolution | workers | cars (moving) | wall s | s/frame | CPU s |")
+    print("|---|---|---|---|---|---|---|")
     for _ in range(arguments.repeats):
         with tempfile.TemporaryDirectory() as folder:
             cpu_start = time.process_time()
             summary = generate_sequence(Path(folder), config)
             cpu = time.process_time() - cpu_start
         resolution = "704x188" if config.half_resolution else "1408x376"
-        print(f"| {summary.frames} | {resolution} | {summary.cars} ({summary.moving_cars}) | "
+        print(f"| {summary.frames} | {resolution} | {config.workers} | {summary.cars} ({summary.moving_cars}) | "
               f"{summary.seconds:.1f} | {summary.seconds / summary.frames:.3f} | {cpu:.1f} |")
 
 

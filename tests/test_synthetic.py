@@ -330,3 +330,11 @@ def test_visibility_reports_occlusion_and_truncation(small: Path) -> None:
             truncated += seen.truncation > 0.1 and seen.visible_pixels > 50
     assert occluded >= 3 and truncated >= 3
     assert not math.isnan(occluded)
+
+
+def test_shape_annotations_are_checked() -> None:
+    """Canary: the jaxtyping annotations of the generator's public functions are enforced in tests."""
+    from vsrd.data.synthetic import perturbed_poses
+
+    with pytest.raises(Exception, match="perturbed_poses|shape|poses"):
+        perturbed_poses(np.zeros((2, 3, 4)), 0.1, 0.1, np.random.default_rng(0))

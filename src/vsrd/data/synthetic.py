@@ -24,6 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import trimesh
+from jaxtyping import Float, Int
 from PIL import Image
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
@@ -184,7 +185,9 @@ def cam_to_pose(config: SynthConfig) -> np.ndarray:
     return rigid(CAMERA_IN_VEHICLE, np.array(config.camera_in_imu))
 
 
-def perturbed_poses(poses: np.ndarray, translation_std: float, rotation_std_deg: float, rng: np.random.Generator) -> np.ndarray:
+def perturbed_poses(
+    poses: Float[np.ndarray, "F 4 4"], translation_std: float, rotation_std_deg: float, rng: np.random.Generator
+) -> Float[np.ndarray, "F 4 4"]:
     """(F, 4, 4) poses ``pose @ delta`` with a random small rigid ``delta`` in the camera frame."""
     noisy = poses.copy()
     for index in range(len(poses)):
@@ -236,7 +239,12 @@ def _car_parts(cars: list[Car], frame: int) -> list[Part]:
     return parts
 
 
-def projected_extent(size_lwh: np.ndarray, box_to_world: np.ndarray, cam_to_world: np.ndarray, intrinsics: np.ndarray) -> np.ndarray | None:
+def projected_extent(
+    size_lwh: Float[np.ndarray, "3"],
+    box_to_world: Float[np.ndarray, "4 4"],
+    cam_to_world: Float[np.ndarray, "4 4"],
+    intrinsics: Float[np.ndarray, "3 3"],
+) -> Float[np.ndarray, "4"] | None:
     """Unclipped pixel extent ``(u_min, v_min, u_max, v_max)`` of a box's projection, or None if
     the box lies behind the camera. Edges are clipped at :data:`NEAR_PLANE` first, so boxes that
     reach behind the camera project correctly (KITTI-360 box frame: x heading, y left, z up)."""
@@ -303,7 +311,7 @@ class Renderer:
         self._parked_casters: dict[int, _Caster] = {}
         _ = self.static.mesh.face_normals, self.static.mesh.triangles  # fill trimesh's caches before threads share them
 
-    def render(self, frame: int, cam_to_world: np.ndarray, rng: np.random.Generator) -> RenderedFrame:
+    def render(self, frame: int, cam_to_world: Float[np.ndarray, "4 4"], rng: np.random.Generator) -> RenderedFrame:
         """Render the frame seen from the (true) pose ``cam_to_world``."""
         width, height = self.image_size
         origin = cam_to_world[:3, 3]
@@ -329,16 +337,15 @@ class Renderer:
             normals[pixels] = dynamic.mesh.face_normals[chosen]
         self._ground(origin, directions, distance, values, albedo, normals)
 
-        colour = np.empty((count, 3), dtype=np.float32)
-        solid = np.flatnonzero(np.isfinite(distance))
-        solid_normals, solid_directions = normals[solid], directions[solid].astype(np.float32)
-        cosine = np.abs(solid_normals @ self.sun.astype(np.float32))
-        towards_sun = np.einsum("ij,ij->i", solid_normals, solid_directions) * (solid_normals @ self.sun.astype(np.float32)) < 0
-        shade = self.config.ambient + (1 - self.config.ambient) * np.where(towards_sun, cosine, 0.0)
-        haze = (1.0 - np.exp(-distance[solid] / self.config.haze_distance)).astype(np.float32)[:, None]
+        sun = self.sun.astype(np.float32)
+        normal_dot_sun = np.einsum("ij,j->i", normals, sun)
+        normal_dot_ray = np.einsum("ij,ij->i", normals, directions.astype(np.float32))
+        lit = np.where(normal_dot_ray * normal_dot_sun < 0, np.abs(normal_dot_sun), 0.0)  # two-sided Lambert
+        shade = self.config.ambient + (1 - self.config.ambient) * lit
+        sky = ~np.isfinite(distance)
+        haze = (1.0 - np.exp(-np.where(sky, 0.0, distance) / self.config.haze_distance)).astype(np.float32)
         horizon, zenith = np.array(self.config.palette.horizon), np.array(self.config.palette.zenith)
-        colour[solid] = albedo[solid] * (shade[:, None] * (1 - haze)) + horizon.astype(np.float32) * haze
-        sky = np.flatnonzero(~np.isfinite(distance))
+        colour = albedo * (shade * (1 - haze))[:, None] + horizon.astype(np.float32) * haze[:, None]
         elevation = (np.clip(directions[sky, 2], 0.0, 1.0) ** 0.6).astype(np.float32)[:, None]
         colour[sky] = horizon + (zenith - horizon) * elevation
         levels = colour * 255.0 + self.config.pixel_noise * rng.standard_normal(colour.shape, dtype=np.float32)
@@ -368,7 +375,9 @@ class Renderer:
             return None
         return slice(low[1], high[1]), slice(low[0], high[0])
 
-    def visibility(self, frame: int, cam_to_world: np.ndarray, values: np.ndarray) -> dict[int, CarVisibility]:
+    def visibility(
+        self, frame: int, cam_to_world: Float[np.ndarray, "4 4"], values: Int[np.ndarray, "H W"]
+    ) -> dict[int, CarVisibility]:
         """Occlusion and truncation of every car whose box projects into the frame.
 
         Each car is ray cast alone inside its projected box: its unoccluded silhouette, compared
@@ -432,7 +441,9 @@ class Renderer:
         normals[ground] = (0.0, 0.0, 1.0)
 
 
-def noisy_instance_map(values: np.ndarray, distance: np.ndarray, config: SynthConfig, rng: np.random.Generator) -> np.ndarray:
+def noisy_instance_map(
+    values: Int[np.ndarray, "H W"], distance: Float[np.ndarray, "H W"], config: SynthConfig, rng: np.random.Generator
+) -> Int[np.ndarray, "H W"]:
     """Apply the mask-noise knobs to the car instances of an instance map.
 
     Cars are redrawn far to near, each eroded or dilated, blurred, or dropped; pixels a car loses

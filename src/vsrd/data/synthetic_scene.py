@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import trimesh
+from jaxtyping import Float
 
 from vsrd.conventions import INSTANCE_ID_FACTOR, KITTI360_CAR_SEMANTIC_ID
 
@@ -256,13 +257,13 @@ class Road:
         return s, d
 
 
-def rotation_z(angle: float) -> np.ndarray:
+def rotation_z(angle: float) -> Float[np.ndarray, "3 3"]:
     """(3, 3) rotation about world z by ``angle`` radians."""
     c, s = math.cos(angle), math.sin(angle)
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def rigid(rotation: np.ndarray, translation: np.ndarray) -> np.ndarray:
+def rigid(rotation: Float[np.ndarray, "3 3"], translation: Float[np.ndarray, "3"]) -> Float[np.ndarray, "4 4"]:
     """(4, 4) rigid transform from a rotation and a translation."""
     transform = np.eye(4)
     transform[:3, :3] = rotation
@@ -275,7 +276,7 @@ CAMERA_IN_VEHICLE = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0
 y left, z up): its columns are the camera axes."""
 
 
-def camera_poses(road: Road, frames: int, config: SceneConfig) -> np.ndarray:
+def camera_poses(road: Road, frames: int, config: SceneConfig) -> Float[np.ndarray, "F 4 4"]:
     """(frames, 4, 4) true cam0-to-world poses of the ego camera driving the ego lane."""
     s = np.arange(frames) * config.metres_per_frame
     xy = road.to_world(s, np.full_like(s, config.ego_lateral))
