@@ -123,3 +123,45 @@ def test_nan_pose_is_a_clear_error(root, tmp_path):
         return
     with pytest.raises(DataError, match="frame 9"):
         label_sequence(sequence, tmp_path / "out", _config(), progress=False)
+
+
+@pytest.fixture(scope="module")
+def synthetic_root(tmp_path_factory):
+    from vsrd.data.synthetic import SynthConfig, generate_sequence
+
+    root = tmp_path_factory.mktemp("synthetic")
+    config = SynthConfig(frames=12, parked_cars=3, moving_cars=1, half_resolution=True,
+                         progress=False, workers=1)
+    generate_sequence(root, config)
+    return root, config.sequence_name
+
+
+def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_path, monkeypatch):
+    import shutil
+
+    import vsrd.autolabel.config as config_module
+    import vsrd.data.kitti360 as kitti360
+
+    root, name = synthetic_root
+    copy = tmp_path / "no_boxes"
+    shutil.copytree(root, copy)
+    shutil.rmtree(copy / "data_3d_bboxes")
+    (copy / "data_poses" / name / "cam0_to_world_true.txt").unlink(missing_ok=True)
+
+    def refuse(*args, **kwargs):
+        raise AssertionError("labeling read 3D ground truth")
+
+    monkeypatch.setattr(kitti360, "read_kitti360_ground_truth", refuse)
+    quick = lambda: dataclasses.replace(config_module.quick_preset().with_steps(2),  # noqa: E731
+                                        targets=dataclasses.replace(
+                                            config_module.quick_preset().targets, num_sources=2))
+    monkeypatch.setitem(config_module.PRESETS, "quick", quick)
+    out = tmp_path / "out"
+    main(["autolabel", "--root", str(copy), "--sequence", name, "--out", str(out),
+          "--preset", "quick", "--max-targets", "1", "--no-progress"])
+    records = list((out / "targets" / name).glob("*.json"))
+    assert len(records) == 1
+    record = json.loads(records[0].read_text())
+    assert record["boxes"] and all(np.isfinite(b["centre_camera"]).all() for b in record["boxes"])
+    for frame in record["group_frames"]:
+        assert label_path(out, name, frame).is_file()
