@@ -4,7 +4,7 @@ inside GT boxes, determinism and the noise options. Small configs (half resoluti
 from __future__ import annotations
 
 import dataclasses
-import math
+import json
 import xml.etree.ElementTree as ElementTree
 from pathlib import Path
 
@@ -329,7 +329,14 @@ def test_visibility_reports_occlusion_and_truncation(small: Path) -> None:
             occluded += seen.occlusion > 0.2 and seen.visible_pixels > 50
             truncated += seen.truncation > 0.1 and seen.visible_pixels > 50
     assert occluded >= 3 and truncated >= 3
-    assert not math.isnan(occluded)
+    written = json.loads((small / "synthetic" / SMALL.sequence_name / "visibility.json").read_text())
+    assert sorted(written, key=int) == [str(f) for f in sequence.frame_indices]
+    ids, _ = sequence.instance_ids(7)
+    expected = renderer.visibility(7, sequence.frame(7).cam_to_world, ids)
+    assert set(written["7"]) == {str(value) for value in expected}
+    for value, seen in expected.items():
+        assert written["7"][str(value)]["visible_pixels"] == seen.visible_pixels
+        assert written["7"][str(value)]["occlusion"] == pytest.approx(seen.occlusion, abs=1e-6)
 
 
 def test_shape_annotations_are_checked() -> None:

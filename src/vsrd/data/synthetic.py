@@ -121,6 +121,9 @@ class SynthConfig:
     """Standard deviation of the RGB noise, in 8-bit levels."""
     png_compress_level: int = 1
     """zlib level of every PNG (fixed, so the bytes are reproducible)."""
+    write_visibility: bool = True
+    """Write each car's occlusion and truncation per frame to ``synthetic/<seq>/visibility.json``
+    (ground truth, like the 3D boxes: for evaluation subsets, never for labeling)."""
     progress: bool = True
     """Show a progress bar over frames."""
     workers: int = 2
@@ -308,7 +311,7 @@ class Renderer:
         self.moving = [car for car in scene.cars if car.moving]
         self.static = _Caster.from_parts(scene.props + _car_parts(parked, 0))
         self.sun = np.array(config.sun_direction) / np.linalg.norm(config.sun_direction)
-        self._parked_casters: dict[int, _Caster] = {}
+        self._parked_casters = {car.instance_id: _Caster.from_parts(_car_parts([car], 0)) for car in parked}
         _ = self.static.mesh.face_normals, self.static.mesh.triangles  # fill trimesh's caches before threads share them
 
     def render(self, frame: int, cam_to_world: Float[np.ndarray, "4 4"], rng: np.random.Generator) -> RenderedFrame:
@@ -410,8 +413,6 @@ class Renderer:
     def _alone_caster(self, car: Car, frame: int) -> "_Caster":
         if car.moving:
             return _Caster.from_parts(_car_parts([car], frame))
-        if car.instance_id not in self._parked_casters:
-            self._parked_casters[car.instance_id] = _Caster.from_parts(_car_parts([car], 0))
         return self._parked_casters[car.instance_id]
 
     def _ground(self, origin, directions, distance, values, albedo, normals) -> None:
@@ -581,6 +582,24 @@ def boxes_xml(cars: list[Car], frames: int) -> str:
     return "<?xml version=\"1.0\"?>\n<opencv_storage>\n" + "".join(elements) + "</opencv_storage>\n"
 
 
+def visibility_json(visibility: dict[int, dict[int, CarVisibility]]) -> str:
+    """``{"<frame>": {"<instance-map value>": {visible_pixels, silhouette_pixels, occlusion,
+    truncation}}}`` with 6-decimal fractions (byte-stable)."""
+    document = {
+        str(frame): {
+            str(value): {
+                "visible_pixels": seen.visible_pixels,
+                "silhouette_pixels": seen.silhouette_pixels,
+                "occlusion": round(seen.occlusion, 6),
+                "truncation": round(seen.truncation, 6),
+            }
+            for value, seen in sorted(cars.items())
+        }
+        for frame, cars in sorted(visibility.items())
+    }
+    return json.dumps(document, indent=1) + "\n"
+
+
 _RUNTIME_FIELDS = ("progress", "workers")
 """Config fields that do not change the output; left out of the saved config so it stays byte-stable."""
 
@@ -600,8 +619,9 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     """Generate one synthetic sequence under ``root`` in the KITTI-360 layout.
 
     Writes calibration, poses (recorded = noisy, ``cam0_to_world_true.txt`` = clean), RGB images,
-    instance maps (with the mask noise applied), ``data_3d_bboxes/train/<seq>.xml`` and the resolved
-    config in ``synthetic/<seq>.json``. Returns a summary.
+    instance maps (with the mask noise applied), ``data_3d_bboxes/train/<seq>.xml``, the resolved
+    config in ``synthetic/<seq>/config.json`` and (optionally) per-frame car occlusion and
+    truncation in ``synthetic/<seq>/visibility.json``. Returns a summary.
     """
     if config.frames < 1:
         raise ValueError("frames must be >= 1")
@@ -622,20 +642,26 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     image_folder = root / "data_2d_raw" / sequence / "image_00" / "data_rect"
     instance_folder = root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
 
-    def write_frame(frame: int) -> None:
+    def write_frame(frame: int) -> dict[int, CarVisibility]:
         rendered = renderer.render(frame, true_poses[frame], np.random.default_rng([config.seed, _PIXEL_STREAM, frame]))
         values = rendered.values
+        seen = renderer.visibility(frame, true_poses[frame], values) if config.write_visibility else {}
         if _has_mask_noise(config):
             mask_rng = np.random.default_rng([config.seed, _MASK_STREAM, frame])
             values = noisy_instance_map(values, rendered.distance, config, mask_rng)
         _write_png(image_folder / f"{frame:010d}.png", rendered.rgb, config.png_compress_level)
         _write_png(instance_folder / f"{frame:010d}.png", values, config.png_compress_level)
+        return seen
 
+    visibility = {}
     progress = tqdm(total=config.frames, desc=f"synth {sequence}", unit="frame", disable=not config.progress)
     with progress, ThreadPoolExecutor(max_workers=max(config.workers, 1)) as pool:
-        for _ in pool.map(write_frame, range(config.frames)):
+        for frame, seen in enumerate(pool.map(write_frame, range(config.frames))):
+            visibility[frame] = seen
             progress.update()
     write_text_atomic(root / "data_3d_bboxes" / "train" / f"{sequence}.xml", boxes_xml(scene.cars, config.frames))
-    write_text_atomic(root / "synthetic" / f"{sequence}.json", _config_json(config))
+    write_text_atomic(root / "synthetic" / sequence / "config.json", _config_json(config))
+    if config.write_visibility:
+        write_text_atomic(root / "synthetic" / sequence / "visibility.json", visibility_json(visibility))
     moving = sum(car.moving for car in scene.cars)
     return SynthSummary(sequence, root, config.frames, len(scene.cars), moving, time.perf_counter() - started)
