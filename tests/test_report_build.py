@@ -42,7 +42,9 @@ def test_report_pictures_exist_and_have_their_sizes(scene, tmp_path):
                              evaluation=scene.evaluation_path, config=SMALL)
     assert page_path == tmp_path / "report" / "index.html"
     sizes = _sizes(page_path)
-    assert len(sizes) == 6 * len(scene.target_frames)  # 4 pictures + 2 group overlays each
+    assert len(sizes) == 6 * len(scene.target_frames) + 1  # 4 pictures + 2 group overlays each
+    assert sizes["images/sequence.webp"] == (WIDTH // 2, round(HEIGHT / 2))
+    assert Image.open(page_path.parent / "images" / "sequence.webp").n_frames == 8
     stem = f"{scene.target_frames[0]:010d}"
     assert sizes[f"images/{stem}_overlay.png"] == (WIDTH, HEIGHT)
     # Target 2's group is frames 0..4: the overlays of its ends.
@@ -73,7 +75,9 @@ def test_max_targets_and_labels_without_records(scene, tmp_path):
     page_path = build_report(scene.sequence, labels_only, tmp_path / "out", max_targets=3, config=SMALL)
     sizes = _sizes(page_path)
     # 8 label frames spread to 3 targets (0, 4, 7): an overlay and a bird's-eye view each.
-    assert sorted(sizes) == sorted(f"images/{f:010d}_{kind}.png" for f in (0, 4, 7) for kind in ("overlay", "bev"))
+    assert sorted(sizes) == sorted(
+        [f"images/{f:010d}_{kind}.png" for f in (0, 4, 7) for kind in ("overlay", "bev")] + ["images/sequence.webp"]
+    )
 
 
 def test_a_target_with_a_broken_image_gets_a_note_and_the_rest_is_drawn(scene, tmp_path):
@@ -86,8 +90,10 @@ def test_a_target_with_a_broken_image_gets_a_note_and_the_rest_is_drawn(scene, t
     sequence = replace(scene.sequence, frames=frames)
     page_path = build_report(sequence, scene.labels_dir, tmp_path / "out", config=SMALL)
     page = page_path.read_text()
-    assert page.count('<p class="note">') == 1 and f"{scene.target_frames[0]:010d}.png" in page
-    assert len(_sizes(page_path)) == 6  # the other target, untouched
+    # One note on the target, one on the animation (7 of 8 frames drawn).
+    assert page.count('<p class="note">') == 2 and f"{scene.target_frames[0]:010d}.png" in page
+    assert Image.open(page_path.parent / "images" / "sequence.webp").n_frames == 7
+    assert len(_sizes(page_path)) == 6 + 1  # the other target untouched, and the animation
 
 
 def test_nothing_to_show_is_an_error(scene, tmp_path):

@@ -110,3 +110,20 @@ def test_diagnostics_have_the_configured_size(tmp_path):
     assert picture.shape == (120, 300, 3) and picture.dtype == np.uint8
     empty = read_target_record(_write(tmp_path, {**_record_data(), "loss_history": [], "boxes": []}))
     assert draw_diagnostics(empty, DiagnosticsStyle(size_inches=(5.0, 2.0), dpi=60)).shape == (120, 300, 3)
+
+
+def test_animation_has_every_frame_at_the_scaled_size(tmp_path):
+    from PIL import Image
+
+    from vsrd.report.animation import AnimationConfig, write_animation
+
+    pictures = [np.full((40, 60, 3), value, dtype=np.uint8) for value in (0, 120, 250)]
+    path = write_animation(pictures, tmp_path / "a.webp", AnimationConfig(scale=0.5, frames_per_second=4))
+    animation = Image.open(path)
+    assert animation.n_frames == 3 and animation.size == (30, 20)
+    animation.seek(1)
+    assert abs(int(np.asarray(animation.convert("RGB")).mean()) - 120) <= 3
+    with pytest.raises(ValueError, match="differ"):
+        write_animation([pictures[0], np.zeros((10, 10, 3), np.uint8)], tmp_path / "b.webp", AnimationConfig())
+    with pytest.raises(ValueError, match="at least one"):
+        write_animation([], tmp_path / "c.webp", AnimationConfig())

@@ -43,6 +43,9 @@ class Visualize:
     mask_renderer: Literal["cuboids", "scene"] = "cuboids"
     """Rendered masks: exact cuboid silhouettes (fast) or the auto-labeler's NeuS renderer on the record's cuboids (soft, paper style; slow on CPU)."""
 
+    animation: bool = True
+    """Write an animated overview (WebP) of the labelled frames with their boxes."""
+
     ground_truth: bool = True
     """Draw KITTI-360 ground-truth boxes when the 3D box file exists (for viewing only)."""
 
@@ -55,7 +58,8 @@ class Visualize:
         sequence = open_sequence(self.root, self.sequence)
         config = ReportConfig()
         config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample),
-                         mask_renderer=self.mask_renderer)
+                         mask_renderer=self.mask_renderer,
+                         animation=replace(config.animation, enabled=self.animation))
         page = build_report(
             sequence,
             self.labels,

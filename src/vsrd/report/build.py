@@ -26,6 +26,7 @@ from PIL import Image
 from vsrd.data.export_gt import frame_ground_truth
 from vsrd.data.kitti_labels import LabelFormatError, read_kitti_labels
 from vsrd.data.sequence import DataError, GroundTruth, Sequence
+from vsrd.report.animation import AnimationConfig, write_animation
 from vsrd.report.bev import BevStyle, draw_bev
 from vsrd.report.boxes import DrawnBox, box_from_kitti
 from vsrd.report.diagnostics import DiagnosticsStyle, draw_diagnostics
@@ -54,6 +55,7 @@ class ReportConfig:
         masks: rendered-mask resolution and chunking.
         bev: bird's-eye-view plot settings.
         diagnostics: loss / confidence plot settings.
+        animation: the animated overview of the labelled frames.
         mask_renderer: how masks are rendered from a target record: ``"cuboids"`` = exact
             silhouettes of the boxes (fast), ``"scene"`` = the auto-labeler's NeuS renderer on the
             record's cuboids (soft labels as the optimiser saw them; slow on CPU).
@@ -68,6 +70,7 @@ class ReportConfig:
     masks: MaskRenderConfig = field(default_factory=MaskRenderConfig)
     bev: BevStyle = field(default_factory=BevStyle)
     diagnostics: DiagnosticsStyle = field(default_factory=DiagnosticsStyle)
+    animation: AnimationConfig = field(default_factory=AnimationConfig)
     mask_renderer: Literal["cuboids", "scene"] = "cuboids"
     group_overlays: int = 2
     ego_path_window: int = 10
@@ -118,12 +121,20 @@ def build_report(
     sections = [_target_section(inputs, frame, records.get(frame)) for frame in spread(frames, max_targets)]
     if isinstance(evaluation, (str, Path)):
         evaluation = _read_evaluation(Path(evaluation))
+    labelled = frames if label_folder is None else sorted(
+        int(p.stem) for p in label_folder.glob("*.txt") if p.stem.isdigit()
+    )
+    overview = _overview_section(inputs, labelled)
+    if overview is not None:
+        sections.insert(0, overview)
     summary = [
         ("sequence", sequence.name),
-        ("targets shown", f"{len(sections)} of {len(frames)}"),
+        ("targets shown", f"{len(sections) - (overview is not None)} of {len(frames)}"),
         ("pseudo labels", str(label_folder or "-")),
         ("predictions", str(prediction_folder or "-")),
         ("ground truth", "drawn" if ground_truth is not None else "not given"),
+        ("rendered masks", MASK_RENDERER_NAMES.get(config.mask_renderer, config.mask_renderer)
+         if label_renderer is None else "caller's renderer"),
     ]
     legend = (
         "Colours: pseudo labels green, detector predictions blue, ground truth red; the cross marks "
@@ -151,6 +162,44 @@ def record_box_renderer(record: TargetRecord) -> tuple[RenderLabels, list[int]]:
     sizes = torch.tensor(np.array([b.size_lhw for b in boxes]).reshape(-1, 3), dtype=torch.float64)
     yaws = torch.tensor([b.yaw for b in boxes], dtype=torch.float64)
     return box_silhouette_renderer(centres, sizes, yaws), [b.instance_id for b in boxes]
+
+
+MASK_RENDERER_NAMES = {
+    "cuboids": "exact silhouettes of the record's cuboids",
+    "scene": "SilhouetteScene (NeuS) on the record's cuboids, no residual field",
+}
+
+
+def _overview_section(inputs: _Inputs, frames: list[int]) -> Section | None:
+    """The animated overview: every labelled frame (spread to at most ``max_frames``) with its
+    boxes; None when disabled or nothing could be drawn. Undrawable frames are skipped and
+    counted in one warning."""
+    config = inputs.config.animation
+    if not config.enabled or not frames:
+        return None
+    available = set(inputs.sequence.frame_indices)
+    pictures, failed = [], 0
+    for frame in spread([f for f in frames if f in available], config.max_frames):
+        try:
+            layers, _, _, _ = _frame_layers(inputs, frame, None)
+            pictures.append(draw_overlay(inputs.sequence.image(frame), inputs.sequence.intrinsics,
+                                         layers, inputs.config.overlay))
+        except (DataError, LabelFormatError, FileNotFoundError, OSError) as error:
+            failed += 1
+            log.debug("report: animation frame %d skipped: %s", frame, error)
+    if failed:
+        log.warning("report: %d frames left out of the animation (unreadable files)", failed)
+    if not pictures:
+        return None
+    name = "sequence.webp"
+    write_animation(pictures, inputs.images / name, config)
+    return Section(
+        anchor="overview",
+        title="Sequence overview",
+        facts=[("frames", str(len(pictures))), ("rate", f"{config.frames_per_second:g} frames/s")],
+        pictures=[Picture(f"{IMAGES_DIR}/{name}", "labelled frames with their boxes (animated)")],
+        notes=[f"{failed} frames could not be drawn"] if failed else [],
+    )
 
 
 def mask_renderer_for(name: str) -> LabelRendererFactory:

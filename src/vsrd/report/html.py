@@ -143,7 +143,7 @@ def _ap_table(title: str, per_metric: Mapping[str, Any]) -> str:
 def section_html(section: Section) -> str:
     pictures = "".join(
         f'<figure><a href="{_escape(p.path)}"><img src="{_escape(p.path)}" alt="{_escape(p.caption)}">'
-        f"</a><figcaption>{_escape(p.caption)}</figcaption></figure><br>"
+        f"</a><figcaption>{_escape(p.caption)}</figcaption></figure>"
         for p in section.pictures
     )
     notes = "".join(f'<p class="note">{_escape(note)}</p>' for note in section.notes)
