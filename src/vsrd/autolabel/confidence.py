@@ -25,7 +25,9 @@ def mean_iou_matrix(
     visible (0 for a mask visible in no view)."""
     views, num_boxes, num_masks = projected.shape[0], projected.shape[1], mask_boxes.shape[1]
     pairs_shape = (views, num_boxes, num_masks, 4)
-    iou = box_iou(projected[:, :, None, :].expand(pairs_shape), mask_boxes[:, None, :, :].expand(pairs_shape))
+    iou = box_iou(
+        projected[:, :, None, :].expand(pairs_shape), mask_boxes[:, None, :, :].expand(pairs_shape)
+    )
     iou = iou * projected_valid[:, :, None].to(iou.dtype)
     counted = mask_visible[:, None, :].to(iou.dtype)
     views = counted.sum(dim=0)

@@ -171,7 +171,8 @@ class ResidualDistanceField(nn.Module):
 
     Input of the per-instance MLP: the box-local point mirrored across the car's plane of
     left-right symmetry (the symmetric shape prior: ``|z|``, since local z is the width axis here;
-    the released code writes ``|x|`` because its local x is the width axis), divided by ``distance_scale`` metres and sinusoidally encoded (``octaves``).
+    the released code writes ``|x|`` because its local x is the width axis), divided by
+    ``distance_scale`` metres and sinusoidally encoded (``octaves``).
     MLP: ``6*octaves -> field_hidden_dim x field_hidden_layers -> 1``, LayerNorm (no affine) +
     GELU after every hidden layer. Output: ``sigmoid(out - 1)``, in (0, 1) m.
     Hypernetwork: ``embedding_dim -> hidden_dim x hidden_layers -> #MLP weights`` with
@@ -221,7 +222,8 @@ class ResidualDistanceField(nn.Module):
         layers: list[nn.Module] = []
         width = embedding_dim
         for _ in range(hidden_layers):
-            layers += [weight_norm(nn.Linear(width, hidden_dim)), nn.LayerNorm(hidden_dim), nn.GELU()]
+            linear = weight_norm(nn.Linear(width, hidden_dim))
+            layers += [linear, nn.LayerNorm(hidden_dim), nn.GELU()]
             width = hidden_dim
         layers.append(weight_norm(nn.Linear(width, self.field_parameter_count)))
         self.hypernetwork = nn.Sequential(*layers)
@@ -250,10 +252,10 @@ class ResidualDistanceField(nn.Module):
         """
         weights = self.field_weights()
         instance_index, point_index = mask.nonzero(as_tuple=True)
-        values = [
-            self._instance_field(local_points[index, point_index[instance_index == index]], weights[index])
-            for index in range(local_points.shape[0])
-        ]
+        values = []
+        for index in range(local_points.shape[0]):
+            selected = point_index[instance_index == index]
+            values.append(self._instance_field(local_points[index, selected], weights[index]))
         residuals = torch.zeros(mask.shape, dtype=local_points.dtype, device=local_points.device)
         return residuals.index_put((instance_index, point_index), torch.cat(values))
 
@@ -262,10 +264,10 @@ class ResidualDistanceField(nn.Module):
     ) -> Float[Tensor, " P"]:
         """One instance's MLP on its box-local points."""
         axis = self.mirror_axis
-        mirrored = torch.cat(
-            [local_points[:, :axis], local_points[:, axis : axis + 1].abs(), local_points[:, axis + 1 :]],
-            dim=-1,
+        before, mirrored_axis, after = (
+            local_points[:, :axis], local_points[:, axis : axis + 1], local_points[:, axis + 1 :]
         )
+        mirrored = torch.cat([before, mirrored_axis.abs(), after], dim=-1)
         features = positional_encoding(mirrored / self.distance_scale, self.octaves)
         weights = weights.to(features.dtype)
         offset = 0

@@ -19,7 +19,9 @@ PROBABILITY_CLAMP = 1e-6
 
 
 def _area(boxes: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
-    return (boxes[..., 2] - boxes[..., 0]).clamp(min=0) * (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
+    width = (boxes[..., 2] - boxes[..., 0]).clamp(min=0)
+    height = (boxes[..., 3] - boxes[..., 1]).clamp(min=0)
+    return width * height
 
 
 def _intersection(a: Float[Tensor, "*b 4"], b: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b"]:
@@ -76,7 +78,8 @@ def projection_loss(
         0.0
     """
     huber = torch.nn.functional.smooth_l1_loss(projected, mask_boxes, reduction="none", beta=1.0)
-    per_pair = huber_weight * huber.mean(dim=-1) + diou_weight * (1 - box_diou(projected, mask_boxes))
+    diou_term = 1 - box_diou(projected, mask_boxes)
+    per_pair = huber_weight * huber.mean(dim=-1) + diou_weight * diou_term
     weights = visible.to(per_pair.dtype)
     return (per_pair * weights).sum() / weights.sum().clamp(min=1.0)
 

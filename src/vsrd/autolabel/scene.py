@@ -63,7 +63,8 @@ class SilhouetteScene(nn.Module):
         super().__init__()
         if residual is not None and residual.embeddings.shape[0] != boxes.num_boxes:
             raise ValueError(
-                f"residual field has {residual.embeddings.shape[0]} instances, boxes {boxes.num_boxes}"
+                f"residual field has {residual.embeddings.shape[0]} instances, "
+                f"boxes {boxes.num_boxes}"
             )
         self.boxes = boxes
         self.residual = residual
