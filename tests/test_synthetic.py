@@ -310,6 +310,16 @@ def test_demo_config_is_small_but_meaningful() -> None:
     assert not DEFAULT_DEMO_CONFIG.half_resolution
 
 
+def test_a_shorter_rerun_replaces_the_sequence(tmp_path: Path) -> None:
+    config = dataclasses.replace(SMALL, frames=3, parked_cars=2, moving_cars=0)
+    generate_sequence(tmp_path, config)
+    (tmp_path / "data_2d_raw" / config.sequence_name / "image_00" / "data_rect" / "notes.png").write_bytes(b"keep")
+    generate_sequence(tmp_path, dataclasses.replace(config, frames=2))
+    images = sorted(p.name for p in (tmp_path / "data_2d_raw" / config.sequence_name / "image_00" / "data_rect").iterdir())
+    assert images == ["0000000000.png", "0000000001.png", "notes.png"]
+    assert read_kitti360(tmp_path, config.sequence_name).frame_indices == [0, 1]
+
+
 def test_bad_configs_are_refused(tmp_path: Path) -> None:
     with pytest.raises(ValueError, match="frames"):
         generate_sequence(tmp_path, dataclasses.replace(SMALL, frames=0))

@@ -609,6 +609,14 @@ def _config_json(config: SynthConfig) -> str:
     return json.dumps(resolved, indent=2, sort_keys=True) + "\n"
 
 
+def _remove_frame_files(folder: Path) -> None:
+    """Delete the frame files (``<10 digits>.png``) a previous run wrote into ``folder``."""
+    if folder.is_dir():
+        for path in folder.glob("*.png"):
+            if len(path.stem) == 10 and path.stem.isdigit():
+                path.unlink()
+
+
 def make_scene(config: SynthConfig) -> Scene:
     """The scene a config describes (deterministic in ``config.seed``)."""
     return build_scene(config.scene, config.frames, config.parked_cars, config.moving_cars,
@@ -641,6 +649,8 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     renderer = Renderer(scene, config)
     image_folder = root / "data_2d_raw" / sequence / "image_00" / "data_rect"
     instance_folder = root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
+    for folder in (image_folder, instance_folder):  # a shorter rerun must not leave stale frames behind
+        _remove_frame_files(folder)
 
     def write_frame(frame: int) -> dict[int, CarVisibility]:
         rendered = renderer.render(frame, true_poses[frame], np.random.default_rng([config.seed, _PIXEL_STREAM, frame]))
