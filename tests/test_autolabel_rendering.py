@@ -179,7 +179,7 @@ def _gradcheck_setup(use_residual: bool):
     residual = None
     if use_residual:
         residual = ResidualDistanceField(
-            2, embedding_dim=8, hidden_dim=8, hidden_layers=1, field_hidden_dim=4, field_hidden_layers=1,
+            2, embedding_dim=4, hidden_dim=8, hidden_layers=1, field_hidden_dim=4, field_hidden_layers=1,
             octaves=2, distance_scale=4.0, distinct_embeddings=True,
         ).double()
     scene = _scene([[-0.4, 0.1, 7.0], [0.9, -0.2, 9.0]], [[4.0, 1.5, 1.8], [3.6, 1.4, 1.7]], [0.4, -0.3], residual)
