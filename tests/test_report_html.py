@@ -50,3 +50,30 @@ def test_a_page_with_a_missing_picture_is_refused(tmp_path):
     with pytest.raises(FileNotFoundError, match="none.png"):
         write_page(tmp_path / "index.html", page)
     assert not (tmp_path / "index.html").exists()
+
+
+def test_tables_of_the_real_evaluator_output(tmp_path):
+    """Differential: whatever vsrd.evaluation writes, every AP it reports is on the page."""
+    import numpy as np
+
+    from vsrd.data.kitti_labels import kitti_object_from_box, write_kitti_labels
+    from vsrd.evaluation import evaluate_directories
+
+    for frame in range(3):
+        centre = np.array([1.0 + frame, 0.8, 15.0])
+        truth = kitti_object_from_box(centre, np.array([4.0, 1.5, 1.8]), 0.2, (100, 100, 160, 150))
+        guess = kitti_object_from_box(centre + [0.3, 0.0, 0.8], np.array([4.0, 1.5, 1.8]), 0.25,
+                                      (102, 101, 158, 149), score=0.9)
+        write_kitti_labels(tmp_path / "gt" / "seq" / f"{frame:010d}.txt", [truth])
+        write_kitti_labels(tmp_path / "pred" / "seq" / f"{frame:010d}.txt", [guess])
+    results = evaluate_directories(tmp_path / "gt", tmp_path / "pred")
+    tables = evaluation_tables(results)
+    shown = 0
+    for recall_set, per_metric in results["Car"].items():
+        assert f"Car {recall_set}" in tables
+        for per_overlap in per_metric.values():
+            for per_difficulty in per_overlap.values():
+                for value in per_difficulty.values():
+                    assert ("n/a" if value is None else f"{value:.2f}") in tables
+                    shown += 1
+    assert shown >= 2 * 3 * 2 and "None" not in tables

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from PIL import Image
 
+from vsrd.conventions import CAR
 from vsrd.data.export_gt import frame_ground_truth
 from vsrd.data.kitti_labels import LabelFormatError, read_kitti_labels
 from vsrd.data.sequence import DataError, GroundTruth, Sequence
@@ -235,10 +236,10 @@ def _read_evaluation(path: Path) -> Mapping[str, Any]:
 
 
 def _boxes_from_file(path: Path | None) -> list[DrawnBox] | None:
-    """Boxes of a KITTI label file; None when there is no such file."""
+    """Car boxes of a KITTI label file; None when there is no such file."""
     if path is None or not path.is_file():
         return None
-    return [box_from_kitti(obj) for obj in read_kitti_labels(path)]
+    return [box_from_kitti(obj) for obj in read_kitti_labels(path) if obj.type == CAR]
 
 
 def _save(inputs: _Inputs, picture: np.ndarray, name: str) -> str:

@@ -70,6 +70,9 @@ def _escape(value: object) -> str:
 
 
 def _number(value: Any) -> str:
+    """Two decimals for numbers; ``n/a`` for None (the evaluator's "AP undefined")."""
+    if value is None:
+        return "n/a"
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return f"{value:.2f}"
     return _escape(value)
@@ -86,10 +89,11 @@ def facts_table(facts: list[tuple[str, str]]) -> str:
 def evaluation_tables(evaluation: Mapping[str, Any]) -> str:
     """HTML tables of an evaluation JSON.
 
-    Expected shape (``vsrd evaluate``): ``{"<class>": {"AP40": {"3d": {"0.7": {"easy": ..,
+    Expected shape (``vsrd evaluate --json``): ``{"<class>": {"AP40": {"3d": {"0.7": {"easy": ..,
     "moderate": .., "hard": ..}, ..}, "bev": .., "2d": ..}, "AP11": ..}, "frames": .., "gt": ..,
-    "predictions": ..}``. One table per class and AP variant, a row per (metric, overlap), a
-    column per difficulty. Scalars become a facts table; anything else is shown as JSON.
+    "predictions": ..}``, AP in percent, None where undefined (shown as ``n/a``). One table per
+    class and AP variant, a row per (metric, overlap), a column per difficulty. Scalars become a
+    facts table; anything else is shown as JSON.
     """
     parts = []
     scalars = [(key, str(value)) for key, value in evaluation.items() if not isinstance(value, Mapping)]
@@ -135,7 +139,7 @@ def _ap_table(title: str, per_metric: Mapping[str, Any]) -> str:
         for metric, overlap, values in rows
     )
     return (
-        f"<h3>{_escape(title)}</h3><table><tr><th class=\"name\">metric</th><th>IoU</th>"
+        f"<h3>{_escape(title)} (percent)</h3><table><tr><th class=\"name\">metric</th><th>IoU</th>"
         f"{header}</tr>{body}</table>"
     )
 
