@@ -97,7 +97,7 @@ def test_frames_without_labels_are_skipped_and_fraction_is_deterministic(toy):
     assert [f.frame for f in frames] == [0, 1, 3, 4, 5]
     half = select_fraction(frames, 0.4, seed=0)
     assert len(half) == 2 and half == select_fraction(frames, 0.4, seed=0)
-    assert select_fraction(frames, 0.4, seed=1) != half or len(frames) < 3
+    assert select_fraction(frames, 0.4, seed=1) != half  # another seed, another subset
     with pytest.raises(ValueError):
         select_fraction(frames, 0.0, seed=0)
 
@@ -188,3 +188,26 @@ def test_overfitting_a_tiny_toy_set_lifts_ap(tmp_path):
     assert bev_ap(untrained) < 10.0
     # measured 78.9 on the 2-core sandbox; 50 leaves room for run-to-run noise
     assert bev_ap(trained) > 50.0
+
+
+@pytest.mark.slow
+def test_ddp_under_torchrun_on_cpu_trains_and_checkpoints(toy, tmp_path):
+    import os
+    import shutil
+    import subprocess
+    import sys
+
+    torchrun = shutil.which("torchrun") or str(Path(sys.executable).with_name("torchrun"))
+    root, labels = toy
+    environment = {**os.environ, "OMP_NUM_THREADS": "1"}
+    completed = subprocess.run(
+        [torchrun, "--standalone", "--nproc_per_node", "2", "-m", "vsrd", "train", "--root", str(root),
+         "--sequences", "toy0", "--labels", str(labels), "--out", str(tmp_path / "run"), "--steps", "2",
+         "--batch-size", "2", "--backbone", "tiny", "--workers", "0", "--optimisation.no-progress",
+         "--optimisation.log-every", "1"],
+        capture_output=True, text=True, env=environment, timeout=300,
+    )
+    assert completed.returncode == 0, completed.stderr[-2000:]
+    assert read_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2
+    rows = list(csv.DictReader((tmp_path / "run" / "log.csv").open()))
+    assert [int(r["step"]) for r in rows] == [1, 2]  # rank 0 alone writes the log

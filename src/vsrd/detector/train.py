@@ -125,7 +125,7 @@ def train_detector(
     )
     loader = DataLoader(
         dataset, batch_size=train.batch_size, sampler=sampler, num_workers=train.workers,
-        pin_memory=process.device.type == "cuda", drop_last=len(dataset) >= 2 * train.batch_size,
+        pin_memory=process.device.type == "cuda", drop_last=False,
         persistent_workers=False,
     )
 
