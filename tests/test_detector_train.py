@@ -211,3 +211,12 @@ def test_ddp_under_torchrun_on_cpu_trains_and_checkpoints(toy, tmp_path):
     assert read_checkpoint(tmp_path / "run" / "last.pt")["step"] == 2
     rows = list(csv.DictReader((tmp_path / "run" / "log.csv").open()))
     assert [int(r["step"]) for r in rows] == [1, 2]  # rank 0 alone writes the log
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA GPU")
+def test_two_mixed_precision_steps_on_the_gpu(toy, tmp_path):
+    root, labels = toy
+    path = train_detector([open_sequence(root, "toy0")], labels, tmp_path / "run", TINY, quick(2))
+    state = read_checkpoint(path)
+    assert state["step"] == 2
+    assert all(torch.isfinite(value).all() for value in state["model"].values() if value.is_floating_point())
