@@ -169,3 +169,19 @@ def test_folder_layout_errors_name_the_file(root, tmp_path):
         read_folder(folder)
     with pytest.raises(DataError, match="sequence folder not found"):
         read_folder(tmp_path / "absent")
+
+
+def test_export_gt_uses_true_poses_where_the_recorded_ones_are_noisy(root, tmp_path):
+    poses = root / "data_poses" / fixture.SEQUENCE / "cam0_to_world.txt"
+    true_poses = poses.with_name("cam0_to_world_true.txt")
+    true_poses.write_text(poses.read_text())
+    noisy = []
+    for line in poses.read_text().splitlines():
+        fields = line.split()
+        fields[4] = str(float(fields[4]) + 0.5)  # shift the recorded camera 0.5 m along world x
+        noisy.append(" ".join(fields))
+    poses.write_text("\n".join(noisy) + "\n")
+    export_ground_truth(root, fixture.SEQUENCE, tmp_path / "gt")
+    (label,) = read_kitti_labels(tmp_path / "gt" / fixture.SEQUENCE / "0000000002.txt")
+    centre, _, _ = fixture.car_in_camera(2)
+    np.testing.assert_allclose(label.centre, centre, atol=1e-5)  # the true pose, not the noisy one

@@ -13,15 +13,24 @@ import logging
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
-from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti360 import poses_path, read_cam0_to_world, read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
 from vsrd.data.sequence import GroundTruth, Sequence
 
 log = logging.getLogger(__name__)
 
 MOVING_FILE = "moving.json"
+TRUE_POSES_FILE = "cam0_to_world_true.txt"
+"""Noise-free poses beside ``cam0_to_world.txt`` (written by ``vsrd synth`` with pose noise)."""
+
+
+def read_true_poses(root: Path, sequence: str) -> dict[int, np.ndarray]:
+    """The true poses where a synthetic sequence has them (evaluation only), else none."""
+    path = poses_path(root, sequence).with_name(TRUE_POSES_FILE)
+    return read_cam0_to_world(path) if path.is_file() else {}
 
 
 @dataclass(frozen=True)
@@ -33,11 +42,15 @@ class ExportSummary:
 
 
 def frame_ground_truth(
-    sequence: Sequence, ground_truth: GroundTruth, frame: int
+    sequence: Sequence, ground_truth: GroundTruth, frame: int, cam_to_world: np.ndarray
 ) -> tuple[list[KittiObject], list[bool], int]:
-    """Labels and moving flags of one frame, and the count of car masks with no 3D box."""
+    """Labels and moving flags of one frame, and the count of car masks with no 3D box.
+
+    ``cam_to_world`` is the frame's true pose: the camera frame is the image's, so ground truth
+    goes there by the true pose even where the recorded one is noisy.
+    """
     instances = sequence.instances(frame)
-    boxes = {box.instance_id: box for box in ground_truth.in_camera(frame, sequence.frame(frame).cam_to_world)}
+    boxes = {box.instance_id: box for box in ground_truth.in_camera(frame, cam_to_world)}
     labels, moving, unmatched = [], [], 0
     for instance_id, instance in instances.items():
         box = boxes.get(instance_id)
@@ -53,11 +66,13 @@ def export_ground_truth(root: str | Path, sequence_name: str, out: str | Path) -
     """Write ``<out>/<sequence>/<frame:010d>.txt`` for every frame and ``moving.json``."""
     sequence = read_kitti360(root, sequence_name)
     ground_truth = read_kitti360_ground_truth(root, sequence_name)
+    true_poses = read_true_poses(Path(root), sequence_name)
     directory = Path(out) / sequence_name
     moving_flags: dict[str, list[int]] = {}
     total_boxes = total_unmatched = 0
     for frame in tqdm(sequence.frame_indices, desc=f"export-gt {sequence_name}", unit="frame"):
-        labels, moving, unmatched = frame_ground_truth(sequence, ground_truth, frame)
+        pose = true_poses.get(frame, sequence.frame(frame).cam_to_world)
+        labels, moving, unmatched = frame_ground_truth(sequence, ground_truth, frame, pose)
         stem = f"{frame:010d}"
         write_kitti_labels(directory / f"{stem}.txt", labels)
         moving_flags[stem] = [int(flag) for flag in moving]
