@@ -48,8 +48,9 @@ def test_label_sequence_writes_records_and_group_labels(root, tmp_path):
         objects = read_kitti_labels(label_path(out, scene.SEQUENCE, frame))
         assert all(o.type == "Car" and o.score is not None for o in objects)
     target_labels = read_kitti_labels(label_path(out, scene.SEQUENCE, 9))
-    centres = sorted(tuple(np.round(o.centre, 6)) for o in target_labels)
-    assert centres == sorted(tuple(np.round(b["centre_camera"], 6)) for b in record["boxes"])
+    centres = np.array(sorted(o.centre for o in target_labels))
+    expected = np.array(sorted(tuple(b["centre_camera"]) for b in record["boxes"]))
+    assert centres.shape == expected.shape and np.allclose(centres, expected, atol=1e-5)
     # Static world: a box's world position is the same whichever frame it was written in.
     later = read_kitti_labels(label_path(out, scene.SEQUENCE, 15))
     shift = scene.FRAME_STEP * (15 - 9)

@@ -149,13 +149,16 @@ def stack_instance_sdfs(
 ) -> Float[Tensor, "V N H W"]:
     """Per-view, per-instance signed distances from refined masks (absent instance = far away).
 
+    Stored as float16 (half the memory of a 17-view, 10-car, 1408x376 target: about 180 MB):
+    its spacing is below 0.07 px up to 128 px from a contour, where the soft masks are not flat.
+
     Args:
         masks: per view, the refined (H, W) bool mask of each visible instance, by id.
         instance_ids: instance order of the result.
         image_size: (W, H) pixels.
     """
     width, height = image_size
-    stacked = np.full((len(masks), len(instance_ids), height, width), _FAR_AWAY, dtype=np.float32)
+    stacked = np.full((len(masks), len(instance_ids), height, width), _FAR_AWAY, dtype=np.float16)
     for view, view_masks in enumerate(masks):
         for column, instance_id in enumerate(instance_ids):
             if instance_id in view_masks:
