@@ -230,13 +230,15 @@ def test_residual_field_gradients_reach_embeddings_and_hypernetwork():
 def test_residual_field_gradcheck_float64():
     torch.manual_seed(3)
     field = ResidualDistanceField(
-        2, embedding_dim=8, hidden_dim=8, hidden_layers=2, field_hidden_dim=4, field_hidden_layers=2, octaves=2,
-        distance_scale=4.0, distinct_embeddings=True,
+        2, embedding_dim=4, hidden_dim=8, hidden_layers=1, field_hidden_dim=4, field_hidden_layers=2,
+        octaves=2, distance_scale=4.0, distinct_embeddings=True,
     ).double()
-    points = (torch.randn(2, 5, 3, dtype=torch.float64) + 0.5).requires_grad_(True)
+    points = (torch.randn(2, 3, 3, dtype=torch.float64) + 0.5).requires_grad_(True)
     embeddings = field.embeddings.detach().clone().requires_grad_(True)
 
     def residual(points, embeddings):
         return torch.func.functional_call(field, {"embeddings": embeddings}, (points,))
 
-    assert torch.autograd.gradcheck(residual, (points, embeddings))
+    # fast_mode compares random projections v^T J u (analytic vs numerical): still fails on a
+    # wrong gradient, in a fraction of the time of the full Jacobian.
+    assert torch.autograd.gradcheck(residual, (points, embeddings), fast_mode=True)

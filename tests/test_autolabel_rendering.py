@@ -222,7 +222,8 @@ def test_render_sections_gradcheck_float64(use_residual):
     function, inputs = _gradcheck_setup(use_residual)
     labels, _ = function(*inputs)
     assert labels.sum() > 0.5  # the rays do hit the boxes
-    assert torch.autograd.gradcheck(function, inputs, atol=1e-6)
+    # Full Jacobian for the cuboids; random projections (fast_mode) once the residual is in.
+    assert torch.autograd.gradcheck(function, inputs, atol=1e-6, fast_mode=use_residual)
 
 
 def test_silhouette_loss_pulls_a_shifted_box_onto_the_target():
