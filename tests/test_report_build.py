@@ -15,7 +15,9 @@ from vsrd.report.bev import BevStyle
 from vsrd.report.build import ReportConfig, build_report, spread
 from vsrd.report.diagnostics import DiagnosticsStyle
 from vsrd.report.example import write_example
+from vsrd.report.animation import AnimationConfig
 from vsrd.report.html import referenced_files
+from vsrd.report.overlay import OverlayStyle
 from vsrd.report.masks import MaskRenderConfig
 
 WIDTH, HEIGHT = 176, 47
@@ -133,3 +135,32 @@ def test_visualize_command_on_a_kitti360_folder(tmp_path, capsys):
     rows, cols = np.nonzero(red)
     assert abs(cols.min() - x1) <= 2 and abs(cols.max() - x2) <= 2
     assert abs(rows.min() - y1) <= 2 and abs(rows.max() - y2) <= 2
+
+
+def test_moving_ground_truth_is_orange_and_true_poses_place_it(scene, tmp_path):
+    from dataclasses import replace
+
+    from vsrd.data.sequence import GroundTruth
+
+    truth = GroundTruth([replace(box, moving=True) if box.instance_id == 26001 else box
+                         for box in scene.ground_truth.boxes])
+    frame = scene.target_frames[0]
+    name = f"images/{frame:010d}_overlay.png"
+    no_boxes = tmp_path / "no boxes"  # an empty label file: one target, nothing drawn over the GT
+    write_kitti_labels(no_boxes / "labels" / scene.sequence.name / f"{frame:010d}.txt", [])
+
+    def overlay(poses):
+        no_legend = replace(SMALL, overlay=OverlayStyle(legend=False), animation=AnimationConfig(enabled=False))
+        page = build_report(scene.sequence, no_boxes, tmp_path / str(len(poses)), ground_truth=truth,
+                            ground_truth_poses=poses, config=no_legend)
+        return np.asarray(Image.open(page.parent / name)).astype(int)
+
+    plain = overlay({})
+    orange = np.abs(plain - (255, 150, 0)).sum(axis=2) < 40
+    assert orange.sum() > 10
+    shifted_pose = scene.sequence.frame(frame).cam_to_world.copy()
+    shifted_pose[:3, 3] += [0.0, 1.0, 0.0]  # true camera 1 m to the world's +y: GT moves right
+    moved = overlay({frame: shifted_pose})
+    red = lambda picture: np.abs(picture - (235, 40, 40)).sum(axis=2) < 40  # noqa: E731
+    assert red(plain).any() and red(moved).any()
+    assert np.nonzero(red(moved))[1].mean() > np.nonzero(red(plain))[1].mean() + 2

@@ -56,6 +56,7 @@ class Visualize:
         from vsrd.report.build import ReportConfig, build_report
 
         sequence = open_sequence(self.root, self.sequence)
+        ground_truth = self._ground_truth(sequence.name)
         config = ReportConfig()
         config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample),
                          mask_renderer=self.mask_renderer,
@@ -65,12 +66,19 @@ class Visualize:
             self.labels,
             self.out,
             predictions_dir=self.predictions,
-            ground_truth=self._ground_truth(sequence.name),
+            ground_truth=ground_truth,
+            ground_truth_poses=self._true_poses(sequence.name) if ground_truth is not None else None,
             evaluation=self.evaluation,
             max_targets=self.max_targets,
             config=config,
         )
         print(page)
+
+    def _true_poses(self, name: str) -> dict:
+        """Noise-free poses of a synthetic sequence (cam0_to_world_true.txt), else none."""
+        from vsrd.data.export_gt import read_true_poses
+
+        return read_true_poses(Path(self.root), name)
 
     def _ground_truth(self, name: str):  # noqa: ANN202 - GroundTruth | None, imported lazily
         if not self.ground_truth or self.sequence is None:

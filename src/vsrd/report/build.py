@@ -34,7 +34,12 @@ from vsrd.report.diagnostics import DiagnosticsStyle, draw_diagnostics
 from vsrd.report.html import Picture, Section, report_page, write_page
 from vsrd.report.masks import MaskRenderConfig, RenderLabels, box_silhouette_renderer, rendered_mask_figure
 from vsrd.report.overlay import BoxLayer, OverlayStyle, draw_overlay
-from vsrd.report.palette import GROUND_TRUTH_COLOUR, PREDICTION_COLOUR, PSEUDO_LABEL_COLOUR
+from vsrd.report.palette import (
+    GROUND_TRUTH_COLOUR,
+    MOVING_GROUND_TRUTH_COLOUR,
+    PREDICTION_COLOUR,
+    PSEUDO_LABEL_COLOUR,
+)
 from vsrd.report.records import TargetRecord, target_records
 
 log = logging.getLogger(__name__)
@@ -84,6 +89,7 @@ class _Inputs:
     label_folder: Path | None
     prediction_folder: Path | None
     ground_truth: GroundTruth | None
+    ground_truth_poses: Mapping[int, np.ndarray]
     label_renderer: LabelRendererFactory
     images: Path
     config: ReportConfig
@@ -96,6 +102,7 @@ def build_report(
     *,
     predictions_dir: Path | None = None,
     ground_truth: GroundTruth | None = None,
+    ground_truth_poses: Mapping[int, np.ndarray] | None = None,
     evaluation: Path | Mapping[str, Any] | None = None,
     max_targets: int | None = None,
     label_renderer: LabelRendererFactory | None = None,
@@ -104,7 +111,9 @@ def build_report(
     """Draw the pictures of a sequence's targets and write the page; returns the page's path.
 
     Targets are the frames with a target record, else the frames with a pseudo-label file;
-    ``max_targets`` keeps that many spread evenly over the sequence. A target whose image or
+    ``max_targets`` keeps that many spread evenly over the sequence. Ground truth goes into each
+    frame by ``ground_truth_poses`` (true camera-to-world poses, e.g. of a synthetic sequence with
+    pose noise) where given, else by the sequence's poses. A target whose image or
     files are missing or corrupt gets a note on the page and a logged warning; the rest of the
     report is still written.
     """
@@ -118,7 +127,7 @@ def build_report(
         raise DataError(f"{labels_dir}: no target records and no labels for {sequence.name}")
     frames = sorted(records) or sorted(int(p.stem) for p in label_folder.glob("*.txt") if p.stem.isdigit())
     inputs = _Inputs(sequence, label_folder, prediction_folder, ground_truth,
-                     label_renderer or mask_renderer_for(config.mask_renderer), images, config)
+                     dict(ground_truth_poses or {}), label_renderer or mask_renderer_for(config.mask_renderer), images, config)
     sections = [_target_section(inputs, frame, records.get(frame)) for frame in spread(frames, max_targets)]
     if isinstance(evaluation, (str, Path)):
         evaluation = _read_evaluation(Path(evaluation))
@@ -138,7 +147,8 @@ def build_report(
          if label_renderer is None else "caller's renderer"),
     ]
     legend = (
-        "Colours: pseudo labels green, detector predictions blue, ground truth red; the cross marks "
+        "Colours: pseudo labels green, detector predictions blue, ground truth red (moving cars "
+        "orange); the cross marks "
         "the front (heading) face; numbers are confidences / scores. Rendered masks: instance "
         "colours weighted by the rendered soft labels (below) beside the input masks (above)."
     )
@@ -270,10 +280,16 @@ def _frame_layers(
         pseudo = [box.in_camera() for box in record.boxes]
     predictions = _boxes_from_file(inputs.prediction_folder and inputs.prediction_folder / f"{stem}.txt")
     truth = None
+    layers = []
     if inputs.ground_truth is not None:
-        labels, _, _ = frame_ground_truth(inputs.sequence, inputs.ground_truth, frame)
+        pose = inputs.ground_truth_poses.get(frame, inputs.sequence.frame(frame).cam_to_world)
+        labels, moving, _ = frame_ground_truth(inputs.sequence, inputs.ground_truth, frame, pose)
         truth = [box_from_kitti(obj) for obj in labels]
-    layers = [BoxLayer("ground truth", GROUND_TRUTH_COLOUR, truth)] if truth is not None else []
+        layers.append(BoxLayer("ground truth", GROUND_TRUTH_COLOUR,
+                               [box for box, flag in zip(truth, moving) if not flag]))
+        if any(moving):
+            layers.append(BoxLayer("ground truth, moving", MOVING_GROUND_TRUTH_COLOUR,
+                                   [box for box, flag in zip(truth, moving) if flag]))
     if pseudo is not None:
         layers.append(BoxLayer("pseudo labels", PSEUDO_LABEL_COLOUR, pseudo))
     if predictions is not None:

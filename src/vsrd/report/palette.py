@@ -13,6 +13,10 @@ PREDICTION_COLOUR: RGB = (40, 110, 255)
 GROUND_TRUTH_COLOUR: RGB = (235, 40, 40)
 """Ground truth: red (as in the paper's figures)."""
 
+MOVING_GROUND_TRUTH_COLOUR: RGB = (255, 150, 0)
+"""Ground truth of cars that move during the sequence: orange (the static-world labeler cannot
+fit them, so they explain low confidences)."""
+
 INSTANCE_COLOURS: tuple[RGB, ...] = (
     (230, 25, 75), (60, 180, 75), (255, 225, 25), (0, 130, 200), (245, 130, 48),
     (145, 30, 180), (70, 240, 240), (240, 50, 230), (210, 245, 60), (250, 190, 212),
