@@ -42,13 +42,15 @@ class ExportSummary:
 
 
 def frame_ground_truth(
-    sequence: Sequence, ground_truth: GroundTruth, frame: int, cam_to_world: np.ndarray
+    sequence: Sequence, ground_truth: GroundTruth, frame: int, cam_to_world: np.ndarray | None = None
 ) -> tuple[list[KittiObject], list[bool], int]:
     """Labels and moving flags of one frame, and the count of car masks with no 3D box.
 
     ``cam_to_world`` is the frame's true pose: the camera frame is the image's, so ground truth
-    goes there by the true pose even where the recorded one is noisy.
+    goes there by the true pose even where the recorded one is noisy. Default: the recorded pose.
     """
+    if cam_to_world is None:
+        cam_to_world = sequence.frame(frame).cam_to_world
     instances = sequence.instances(frame)
     boxes = {box.instance_id: box for box in ground_truth.in_camera(frame, cam_to_world)}
     labels, moving, unmatched = [], [], 0
