@@ -164,3 +164,14 @@ def test_moving_ground_truth_is_orange_and_true_poses_place_it(scene, tmp_path):
     red = lambda picture: np.abs(picture - (235, 40, 40)).sum(axis=2) < 40  # noqa: E731
     assert red(plain).any() and red(moved).any()
     assert np.nonzero(red(moved))[1].mean() > np.nonzero(red(plain))[1].mean() + 2
+
+
+def test_an_unreadable_record_is_skipped_with_a_note(scene, tmp_path):
+    labels = tmp_path / "autolabel"
+    shutil.copytree(scene.labels_dir, labels)
+    broken = labels / "targets" / scene.sequence.name / f"{scene.target_frames[1]:010d}.json"
+    broken.write_text('{"sequence": "x", "target_frame": 6, "boxes": [{"centre": [0, 0]}]}')
+    page_path = build_report(scene.sequence, labels, tmp_path / "out", config=SMALL)
+    page = page_path.read_text()
+    assert "Unreadable target records" in page and broken.name in page
+    assert "Target frame 2" in page and "targets shown</th><td class=\"name\">1 of 1" in page

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from collections.abc import Callable, Mapping
 from typing import Any, Literal
 
 import numpy as np
@@ -40,7 +40,7 @@ from vsrd.report.palette import (
     PREDICTION_COLOUR,
     PSEUDO_LABEL_COLOUR,
 )
-from vsrd.report.records import TargetRecord, target_records
+from vsrd.report.records import TargetRecord, read_target_record
 
 log = logging.getLogger(__name__)
 
@@ -120,26 +120,28 @@ def build_report(
     labels_dir, out_dir = Path(labels_dir), Path(out_dir)
     images = out_dir / IMAGES_DIR
     images.mkdir(parents=True, exist_ok=True)
-    records = {r.target_frame: r for r in target_records(labels_dir / "targets" / sequence.name)}
+    records, broken_records = _read_records(labels_dir / "targets" / sequence.name)
     label_folder = _label_folder(labels_dir, sequence.name)
     prediction_folder = None if predictions_dir is None else Path(predictions_dir) / sequence.name
     if not records and label_folder is None:
         raise DataError(f"{labels_dir}: no target records and no labels for {sequence.name}")
-    frames = sorted(records) or sorted(int(p.stem) for p in label_folder.glob("*.txt") if p.stem.isdigit())
-    inputs = _Inputs(sequence, label_folder, prediction_folder, ground_truth,
-                     dict(ground_truth_poses or {}), label_renderer or mask_renderer_for(config.mask_renderer), images, config)
+    labelled = [] if label_folder is None else _label_frames(label_folder)
+    frames = sorted(records) or labelled
+    inputs = _Inputs(
+        sequence, label_folder, prediction_folder, ground_truth, dict(ground_truth_poses or {}),
+        label_renderer or mask_renderer_for(config.mask_renderer), images, config,
+    )
     sections = [_target_section(inputs, frame, records.get(frame)) for frame in spread(frames, max_targets)]
     if isinstance(evaluation, (str, Path)):
         evaluation = _read_evaluation(Path(evaluation))
-    labelled = frames if label_folder is None else sorted(
-        int(p.stem) for p in label_folder.glob("*.txt") if p.stem.isdigit()
-    )
-    overview = _overview_section(inputs, labelled)
+    overview = _overview_section(inputs, labelled or frames)
+    if broken_records:
+        sections.insert(0, Section("broken-records", "Unreadable target records", notes=broken_records))
     if overview is not None:
         sections.insert(0, overview)
     summary = [
         ("sequence", sequence.name),
-        ("targets shown", f"{len(sections) - (overview is not None)} of {len(frames)}"),
+        ("targets shown", f"{len(spread(frames, max_targets))} of {len(frames)}"),
         ("pseudo labels", str(label_folder or "-")),
         ("predictions", str(prediction_folder or "-")),
         ("ground truth", "drawn" if ground_truth is not None else "not given"),
@@ -229,6 +231,24 @@ def camera_to_aligned(aligned_to_camera: np.ndarray) -> np.ndarray:
     transform = np.eye(4)
     transform[:3, :3] = np.asarray(aligned_to_camera).T
     return transform
+
+
+def _read_records(folder: Path) -> tuple[dict[int, TargetRecord], list[str]]:
+    """Target records by target frame, and one message per unreadable record (logged, shown)."""
+    records, broken = {}, []
+    for path in sorted(folder.glob("*.json")) if folder.is_dir() else []:
+        try:
+            record = read_target_record(path)
+        except DataError as error:
+            log.warning("report: skipped %s", error)
+            broken.append(str(error))
+            continue
+        records[record.target_frame] = record
+    return records, broken
+
+
+def _label_frames(folder: Path) -> list[int]:
+    return sorted(int(path.stem) for path in folder.glob("*.txt") if path.stem.isdigit())
 
 
 def _label_folder(labels_dir: Path, sequence: str) -> Path | None:
