@@ -127,3 +127,13 @@ def test_animation_has_every_frame_at_the_scaled_size(tmp_path):
         write_animation([pictures[0], np.zeros((10, 10, 3), np.uint8)], tmp_path / "b.webp", AnimationConfig())
     with pytest.raises(ValueError, match="at least one"):
         write_animation([], tmp_path / "c.webp", AnimationConfig())
+
+
+def test_loss_curves_leave_out_terms_while_switched_off():
+    from vsrd.report.diagnostics import loss_curves
+
+    history = [{"step": s, "total": 1.0, "eikonal": 0.0 if s < 20 else 0.01, "silhouette": 0.0} for s in (0, 10, 20, 30)]
+    curves = {label: (steps, values) for label, steps, values in loss_curves(history)}
+    assert set(curves) == {"total", "eikonal", "silhouette (off)"}
+    np.testing.assert_array_equal(curves["eikonal"][0], [20, 30])
+    assert len(curves["silhouette (off)"][0]) == 0

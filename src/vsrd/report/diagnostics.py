@@ -42,21 +42,31 @@ def loss_series(history: list[dict[str, float]]) -> dict[str, tuple[np.ndarray, 
     return series
 
 
+def loss_curves(history: list[dict[str, float]]) -> list[tuple[str, np.ndarray, np.ndarray]]:
+    """What the log-scale loss panel plots: (legend label, steps, values) per term, positive
+    values only; a term is 0 while switched off (e.g. eikonal before the warm-up), and a term
+    that never switched on is labelled ``"<term> (off)"`` with no points."""
+    curves = []
+    for term, (steps, values) in loss_series(history).items():
+        active = values > 0
+        curves.append((term if active.any() else f"{term} (off)", steps[active], values[active]))
+    return curves
+
+
 def draw_diagnostics(record: TargetRecord, style: DiagnosticsStyle = DiagnosticsStyle()) -> np.ndarray:
-    """Loss curves (left, log scale when all values are positive) and confidence per instance
-    (right, bars in the instance colours).
+    """Loss curves (left, log scale; zero values, i.e. terms switched off, are left out) and
+    confidence per instance (right, bars in the instance colours).
 
     Returns:
         (H, W, 3) uint8 RGB with ``(W, H) = size_inches * dpi``.
     """
     figure = new_figure(style.size_inches, style.dpi)
     losses, confidences = figure.subplots(1, 2, gridspec_kw={"width_ratios": [3, 2]})
-    series = loss_series(record.loss_history)
-    for term, (steps, values) in series.items():
-        losses.plot(steps, values, label=term, linewidth=1.8 if term == "total" else 1.1)
-    if series:
-        if all((values > 0).all() for _, values in series.values()):
-            losses.set_yscale("log")
+    curves = loss_curves(record.loss_history)
+    for label, steps, values in curves:
+        losses.plot(steps, values, label=label, linewidth=1.8 if label == "total" else 1.1)
+    if curves:
+        losses.set_yscale("log")
         losses.legend(fontsize=8)
     else:
         losses.text(0.5, 0.5, "no loss history", ha="center", va="center", transform=losses.transAxes)
