@@ -604,7 +604,8 @@ _RUNTIME_FIELDS = ("progress", "workers")
 """Config fields that do not change the output; left out of the saved config so it stays byte-stable."""
 
 
-def _config_json(config: SynthConfig) -> str:
+def config_json(config: SynthConfig) -> str:
+    """The resolved generator config as written to synthetic/<seq>/config.json (byte-stable)."""
     resolved = {k: v for k, v in dataclasses.asdict(config).items() if k not in _RUNTIME_FIELDS}
     return json.dumps(resolved, indent=2, sort_keys=True) + "\n"
 
@@ -670,7 +671,7 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
             visibility[frame] = seen
             progress.update()
     write_text_atomic(root / "data_3d_bboxes" / "train" / f"{sequence}.xml", boxes_xml(scene.cars, config.frames))
-    write_text_atomic(root / "synthetic" / sequence / "config.json", _config_json(config))
+    write_text_atomic(root / "synthetic" / sequence / "config.json", config_json(config))
     if config.write_visibility:
         write_text_atomic(root / "synthetic" / sequence / "visibility.json", visibility_json(visibility))
     moving = sum(car.moving for car in scene.cars)

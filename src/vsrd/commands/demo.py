@@ -1,0 +1,45 @@
+"""``vsrd demo``: the whole pipeline on the synthetic scene that ships with the package."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+
+@dataclass(frozen=True)
+class Demo:
+    """Generate the built-in synthetic street, auto-label its cars in 3D, evaluate the labels
+    against the scene's ground truth and write an HTML report. Minutes on a laptop CPU."""
+
+    out: Path = Path("vsrd-demo")
+    """Output folder (scene, labels, ground truth, evaluation.json, report/). Reruns reuse it."""
+    preset: Literal["fast", "paper", "quick"] = "fast"
+    """Auto-labeling preset: fast (default), paper (the released code's values; hours on a CPU),
+    quick (a smoke test, not meant for label quality)."""
+    max_targets: int | None = 6
+    """Label at most this many target frames (each labels its whole group of frames); None = all."""
+    device: Literal["cpu", "cuda"] = "cpu"
+    """Where to optimise."""
+    report: bool = True
+    """Write the HTML report."""
+
+    def run(self) -> None:
+        from vsrd.demo import run_demo
+
+        started = time.perf_counter()
+        result = run_demo(
+            self.out, preset_name=self.preset, max_targets=self.max_targets,
+            device=self.device, report=self.report,
+        )
+        minutes = (time.perf_counter() - started) / 60
+        print(f"\nScene:        {result.data}")
+        print(f"Pseudo labels: {result.labels} ({result.targets_labeled} targets, "
+              f"{result.frames_evaluated} frames)")
+        print(f"Ground truth: {result.ground_truth}")
+        print(f"\n{result.table}\n")
+        print(f"Evaluation:   {result.evaluation}")
+        if result.report is not None:
+            print(f"Report:       {result.report}")
+        print(f"Done in {minutes:.1f} min.")
