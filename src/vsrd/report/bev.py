@@ -119,7 +119,7 @@ def draw_bev(
     axes.grid(True, linewidth=0.4, alpha=0.5)
     if title:
         axes.set_title(title, fontsize=10)
-    axes.legend(loc="upper left", fontsize=8, framealpha=0.8)
+    axes.legend(loc="best", fontsize=8, framealpha=0.8)
     if any_scored:
         mappable = figure.colorbar(
             _scalar_mappable(colormap, normalise), ax=axes, fraction=0.046, pad=0.04

@@ -21,7 +21,7 @@ from PIL import Image
 
 from vsrd.data.kitti360 import decode_kitti360_instances
 from vsrd.data.kitti_labels import kitti_object_from_box, write_kitti_labels
-from vsrd.data.sequence import Frame, GroundTruth, GroundTruthBox, Sequence
+from vsrd.data.sequence import CameraBox, Frame, GroundTruth, GroundTruthBox, Sequence
 from vsrd.report.masks import box_silhouette_renderer, pixel_rays, render_label_map
 
 SEQUENCE_NAME = "2013_05_28_drive_0000_sync"
@@ -46,6 +46,9 @@ PREDICTION_OFFSET = np.array([-0.4, 0.0, -0.8])
 
 @dataclass(frozen=True)
 class ExampleScene:
+    """What :func:`write_example` wrote: the sequence model, its ground truth (never given to a
+    labeler: this is a report fixture), and the folders of the documented outputs."""
+
     sequence: Sequence
     ground_truth: GroundTruth
     labels_dir: Path
@@ -128,7 +131,7 @@ def write_example(root: Path, width: int = 1408, height: int = 376, frames: int 
     return ExampleScene(sequence, truth, labels_dir, predictions_dir, evaluation_path, targets)
 
 
-def _instance_map(boxes, intrinsics: np.ndarray, width: int, height: int) -> np.ndarray:
+def _instance_map(boxes: list[CameraBox], intrinsics: np.ndarray, width: int, height: int) -> np.ndarray:
     """(H, W) KITTI-360 instance values of the boxes' exact silhouettes (7000 = road)."""
     ids = np.full((height, width), 7000, dtype=np.int64)
     if not boxes:
@@ -143,13 +146,9 @@ def _instance_map(boxes, intrinsics: np.ndarray, width: int, height: int) -> np.
     in_front = torch.tensor([b.centre[2] > 0 for b in boxes])
     labels = render_label_map(render, origins, directions, grid, 65536) * in_front
     hit = labels.sum(dim=-1) > 0
-    values = torch.tensor([instance_value_of(b.instance_id) for b in boxes])
+    values = torch.tensor([b.instance_id for b in boxes])
     ids[hit.numpy()] = values[labels.argmax(dim=-1)].numpy()[hit.numpy()]
     return ids
-
-
-def instance_value_of(instance_id: int) -> int:
-    return instance_id
 
 
 def _picture(ids: np.ndarray, height: int, width: int) -> np.ndarray:
@@ -163,7 +162,11 @@ def _picture(ids: np.ndarray, height: int, width: int) -> np.ndarray:
     return picture.astype(np.uint8)
 
 
-def _write_record(labels_dir: Path, sequence: Sequence, frame: int, boxes, confidences, frames: int) -> None:
+def _write_record(
+    labels_dir: Path, sequence: Sequence, frame: int, boxes: list[CameraBox], confidences: list[float], frames: int
+) -> None:
+    """A target record in the auto-labeler's format; the target camera has no pitch, so the
+    gravity-aligned frame is the camera frame."""
     group = [f for f in range(frame - 2, frame + 3) if 0 <= f < frames]
     steps = np.arange(0, 500, 10)
     record = {
