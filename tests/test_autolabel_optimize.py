@@ -215,3 +215,20 @@ def test_optimisation_raises_iou_with_truth(scene):
     group = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
     confidence = score_boxes(result, group, near=0.1)
     assert confidence.shape == (2,) and (confidence > 0.7).all()
+
+
+def test_steps_with_nonfinite_gradients_are_skipped(scene, monkeypatch):
+    import vsrd.autolabel.optimize as optimize
+
+    sequence, config, targets = scene
+    target = targets[0]
+    views = load_views(sequence, target, target.view_frames, config.targets, with_sdfs=False)
+    config = dataclasses.replace(config, losses=dataclasses.replace(config.losses,
+                                                                    use_silhouette=False))
+    # sqrt at 0 has an infinite derivative: every gradient of this loss is 0 * inf = NaN.
+    monkeypatch.setattr(optimize, "projection_loss",
+                        lambda projected, *args, **kwargs: torch.sqrt((projected * 0).sum()))
+    result = optimise_target(views, config.with_steps(3))
+    assert result.nonfinite_steps == 3
+    assert np.isfinite(result.centre).all() and np.isfinite(result.yaw).all()
+    np.testing.assert_allclose(result.centre[:, 2], 50.0, atol=1e-4)  # never moved

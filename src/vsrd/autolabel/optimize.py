@@ -13,6 +13,7 @@ pixels.
 
 from __future__ import annotations
 
+import logging
 import math
 import time
 from dataclasses import dataclass, field
@@ -32,6 +33,8 @@ from vsrd.autolabel.scene import SilhouetteScene
 from vsrd.autolabel.targets import Target, visible_instances
 from vsrd.data.sequence import DataError, Sequence
 from vsrd.geometry import box_corners, gravity_alignment, projected_box_2d, transform_boxes
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -163,6 +166,8 @@ class OptimisedBoxes:
         loss_history: ``{"step", "total", "projection", "silhouette", "eikonal"}`` every
             ``log_every`` steps and at the last step.
         steps: steps run; seconds: wall time of the loop.
+        nonfinite_steps: steps whose gradients held NaN or inf; their update was skipped (the
+            parameters stay finite), as mixed-precision loss scalers do.
     """
 
     instance_ids: tuple[int, ...]
@@ -172,6 +177,14 @@ class OptimisedBoxes:
     loss_history: list[dict[str, float]] = field(default_factory=list)
     steps: int = 0
     seconds: float = 0.0
+    nonfinite_steps: int = 0
+
+
+def _finite_gradients(module: torch.nn.Module) -> bool:
+    """Whether every gradient of the module's parameters is finite."""
+    return all(
+        bool(torch.isfinite(p.grad).all()) for p in module.parameters() if p.grad is not None
+    )
 
 
 def build_scene(num_boxes: int, config: AutolabelConfig, device: torch.device | str) -> SilhouetteScene:
@@ -252,6 +265,7 @@ def optimise_target(
     view_to_aligned = torch.linalg.inv(views.aligned_to_view)
     history: list[dict[str, float]] = []
     instance_of_box = torch.arange(num_boxes, device=device)
+    nonfinite_steps = 0
     started = time.perf_counter()
     for step in range(optim.steps):
         progress = step / max(optim.steps - 1, 1)
@@ -289,7 +303,10 @@ def optimise_target(
                 total = total + losses.eikonal_weight * eikonal
         optimizer.zero_grad(set_to_none=True)
         total.backward()
-        optimizer.step()
+        if _finite_gradients(scene):
+            optimizer.step()
+        else:
+            nonfinite_steps += 1
         scheduler.step()
         if step % optim.log_every == 0 or step == optim.steps - 1:
             record = {
@@ -301,6 +318,9 @@ def optimise_target(
             if on_log is not None:
                 on_log(record)
     seconds = time.perf_counter() - started
+    if nonfinite_steps:
+        log.warning("%d of %d steps had non-finite gradients and were skipped",
+                    nonfinite_steps, optim.steps)
     with torch.no_grad():
         centre, size, yaw = scene.boxes.decode()
     ids = tuple(views.instance_ids[int(i)] for i in instance_of_box.cpu())
@@ -312,6 +332,7 @@ def optimise_target(
         loss_history=history,
         steps=optim.steps,
         seconds=seconds,
+        nonfinite_steps=nonfinite_steps,
     )
 
 

@@ -127,6 +127,7 @@ def target_record(
         ],
         "loss_history": boxes.loss_history,
         "steps": boxes.steps,
+        "nonfinite_steps": boxes.nonfinite_steps,
         "seconds": boxes.seconds,
         "preset": config.preset,
         "config": config.to_dict(),
