@@ -84,6 +84,28 @@ def projection_loss(
     return (per_pair * weights).sum() / weights.sum().clamp(min=1.0)
 
 
+
+def projection_loss_per_instance(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    visible: Bool[Tensor, "V N"],
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, " N"]:
+    """:func:`projection_loss` of each instance column alone: the same per-pair terms averaged
+    over the views where that instance is visible (0 for one visible nowhere).
+
+    Example:
+        >>> box = torch.tensor([[[0.0, 0.0, 10.0, 10.0], [0.0, 0.0, 10.0, 10.0]]])
+        >>> projection_loss_per_instance(box, box + 2, torch.tensor([[True, False]]))
+        tensor([1.5557, 0.0000])
+    """
+    huber = torch.nn.functional.smooth_l1_loss(projected, mask_boxes, reduction="none", beta=1.0)
+    diou_term = 1 - box_diou(projected, mask_boxes)
+    per_pair = huber_weight * huber.mean(dim=-1) + diou_weight * diou_term
+    weights = visible.to(per_pair.dtype)
+    return (per_pair * weights).sum(dim=0) / weights.sum(dim=0).clamp(min=1.0)
+
 def silhouette_loss(
     rendered: Float[Tensor, "R N"], targets: Float[Tensor, "R N"]
 ) -> Float[Tensor, ""]:

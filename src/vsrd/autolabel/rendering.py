@@ -53,6 +53,39 @@ def stratified_samples(
     return lower + step * jitter
 
 
+
+def stratified_samples_between(
+    near: Float[Tensor, " R"],
+    far: Float[Tensor, " R"],
+    num_samples: int,
+    *,
+    perturb: bool = True,
+    generator: torch.Generator | None = None,
+) -> Float[Tensor, "R S"]:
+    """Stratified distances with a per-ray range: ``[near_r, far_r]`` cut into ``S`` equal bins,
+    one sample per bin, jittered in it (``perturb``) or at its centre. Sorted; no gradient.
+
+    ``t_ri = near_r + (i + u_ri) (far_r - near_r) / S`` with ``u ~ U[0, 1)`` (or 0.5). An empty
+    range (``far_r <= near_r``) puts every sample at ``near_r``.
+
+    Example:
+        >>> stratified_samples_between(torch.tensor([0.0, 2.0]), torch.tensor([4.0, 3.0]), 2,
+        ...                            perturb=False)
+        tensor([[1.0000, 3.0000],
+                [2.2500, 2.7500]])
+    """
+    if num_samples < 1:
+        raise ValueError(f"need at least one sample per ray, got {num_samples}")
+    near, far = near.detach(), far.detach()
+    step = ((far - near).clamp(min=0.0) / num_samples)[:, None]
+    index = torch.arange(num_samples, dtype=near.dtype, device=near.device)
+    if perturb:
+        jitter = torch.rand(near.shape[0], num_samples, generator=generator, dtype=near.dtype,
+                            device=near.device)
+    else:
+        jitter = torch.full((near.shape[0], num_samples), 0.5, dtype=near.dtype, device=near.device)
+    return near[:, None] + step * (index + jitter)
+
 def sample_pdf(
     bins: Float[Tensor, "R B"],
     weights: Float[Tensor, "R Bm1"],

@@ -13,6 +13,7 @@ from jaxtyping import Float
 from torch import Tensor, nn
 
 from vsrd.autolabel import rendering
+from vsrd.autolabel.intervals import merged_interval, ray_box_intervals
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField, cuboid_sdf
 
 
@@ -162,6 +163,91 @@ class SilhouetteScene(nn.Module):
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
         )
+
+    def render_in_boxes(
+        self,
+        origins: Float[Tensor, "R 3"],
+        directions: Float[Tensor, "R 3"],
+        *,
+        margin: float,
+        coarse_samples: int,
+        fine_samples: int,
+        std: float,
+        temperature: float,
+        use_residual: bool,
+        eikonal: bool,
+        near: float = 0.0,
+        far: float = 100.0,
+        cos_anneal_ratio: float = 1.0,
+        soft: bool = True,
+        residual_margin: float | None = None,
+        perturb: bool = True,
+        generator: torch.Generator | None = None,
+    ) -> SceneRender:
+        """Like :meth:`render`, but samples each ray only where it passes within ``margin``
+        metres of a box (the fast preset's renderer).
+
+        1. Analytic slab intervals of every ray with every box grown by ``margin``
+           (:func:`~vsrd.autolabel.intervals.ray_box_intervals`), merged per ray into
+           ``[t_in, t_out]`` (clamped to ``[near, far]``); rays that meet no grown box render 0
+           (there ``f >= margin`` everywhere, so NeuS's alpha is small) and carry no gradient.
+        2. On the rays that meet one: ``coarse_samples`` stratified in ``[t_in, t_out]``, then
+           ``fine_samples`` by inverse CDF, then :meth:`render_sections`.
+
+        What is dropped: the NeuS density outside the grown boxes, where ``f >= margin``. A
+        margin of about ``3 std`` keeps the labels within a few hundredths of a finely sampled
+        render (bench/autolabel_render.md); restoring the light absorbed before ``t_in`` by
+        NeuS's telescoping transmittance was measured and made it worse (that light also adds
+        to the labels), so it is not done.
+
+        Args:
+            margin: metres each box is grown by before the slab test.
+            Others as in :meth:`render`.
+        """
+        if coarse_samples < 2:
+            raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
+        union = soft_union if soft else hard_union
+        with torch.no_grad():
+            centre = self.boxes.decode_centre()
+            half_size = self.boxes.decode_half_size()
+            cos_sin = self.boxes.decode_cos_sin()
+            yaw = torch.atan2(cos_sin[:, 1], cos_sin[:, 0])
+            intervals = ray_box_intervals(
+                origins, directions, centre, half_size, yaw, margin=margin, near=near, far=far
+            )
+            start, stop, hit = merged_interval(intervals)
+        rendered = origins.new_zeros(origins.shape[0], self.boxes.num_boxes)
+        opacity = origins.new_zeros(origins.shape[0])
+        eikonal_term = origins.new_zeros(())
+        if not bool(hit.any()):
+            return SceneRender(labels=rendered, opacity=opacity, eikonal=eikonal_term)
+        hit_origins, hit_directions = origins[hit], directions[hit]
+        start, stop = start[hit], stop[hit]
+        coarse = rendering.stratified_samples_between(
+            start, stop, coarse_samples, perturb=perturb, generator=generator
+        )
+        # Section ends: the interval's own end points bound the first and last sections.
+        coarse = torch.cat([start[:, None], coarse, stop[:, None]], dim=-1)
+        with torch.no_grad():
+            coarse_points = hit_origins[:, None, :] + coarse[..., None] * hit_directions[:, None, :]
+            coarse_sdf, _ = union(
+                self.instance_sdf(coarse_points, use_residual, residual_margin), temperature
+            )
+            coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
+            coarse_weights = rendering.weights_from_alpha(coarse_alpha)
+            fine = rendering.sample_pdf(
+                coarse, coarse_weights, fine_samples, deterministic=not perturb, generator=generator
+            )
+            distances = torch.cat([coarse, fine], dim=-1).sort(dim=-1).values
+        inner = self.render_sections(
+            hit_origins, hit_directions, distances,
+            std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
+            cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
+        )
+        rows = hit.nonzero(as_tuple=True)[0]
+        rendered = rendered.index_put((rows,), inner.labels)
+        opacity = opacity.index_put((rows,), inner.opacity)
+        return SceneRender(labels=rendered, opacity=opacity, eikonal=inner.eikonal)
 
     def render_sections(
         self,
