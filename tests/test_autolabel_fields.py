@@ -242,3 +242,17 @@ def test_residual_field_gradcheck_float64():
     # fast_mode compares random projections v^T J u (analytic vs numerical): still fails on a
     # wrong gradient, in a fraction of the time of the full Jacobian.
     assert torch.autograd.gradcheck(residual, (points, embeddings), fast_mode=True)
+
+
+def test_cuboid_sdf_second_derivatives_are_finite_inside_the_box():
+    """The renderer differentiates the SDF gradient (create_graph): inside a box the clamped
+    excess is exactly 0, where a plain vector norm's double backward is 0/0 = NaN."""
+    points = torch.tensor([[0.1, 0.2, 0.0], [2.0, 0.0, 0.0], [1.5, 1.5, 0.2]],
+                          dtype=torch.float64, requires_grad=True)
+    half_size = torch.ones(3, 3, dtype=torch.float64, requires_grad=True)
+    distances = cuboid_sdf(points, half_size)
+    (gradient,) = torch.autograd.grad(distances.sum(), points, create_graph=True)
+    (gradient * torch.arange(9.0, dtype=torch.float64).reshape(3, 3)).sum().backward()
+    assert torch.isfinite(points.grad).all() and torch.isfinite(half_size.grad).all()
+    torch.testing.assert_close(
+        distances.detach(), torch.tensor([-0.8, 1.0, 0.5**0.5], dtype=torch.float64))

@@ -38,7 +38,11 @@ def cuboid_sdf(
     # |p| written so that its gradient at 0 is the one-sided +1 (torch's abs gives 0 there).
     magnitude = torch.where(points >= 0, points, -points)
     excess = magnitude - half_size
-    outside = torch.linalg.vector_norm(excess.clamp(min=0.0), dim=-1)
+    # ||max(q, 0)|| through a where-guarded sqrt: inside a box the clamped vector is exactly 0,
+    # where vector_norm's second derivative (the renderer's create_graph backward) is 0/0 = NaN.
+    squared = (excess.clamp(min=0.0) ** 2).sum(dim=-1)
+    positive = squared > 0
+    outside = torch.where(positive, torch.sqrt(torch.where(positive, squared, 1.0)), 0.0)
     inside = excess.max(dim=-1).values.clamp(max=0.0)
     return outside + inside
 
