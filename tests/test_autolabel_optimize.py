@@ -217,6 +217,7 @@ def test_optimisation_raises_iou_with_truth(scene):
     assert confidence.shape == (2,) and (confidence > 0.7).all()
 
 
+@pytest.mark.filterwarnings("ignore:Detected call of `lr_scheduler.step")  # every step skipped
 def test_steps_with_nonfinite_gradients_are_skipped(scene, monkeypatch):
     import vsrd.autolabel.optimize as optimize
 
