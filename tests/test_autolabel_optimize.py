@@ -29,6 +29,7 @@ from vsrd.autolabel.optimize import (
 )
 from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.data.kitti360 import read_kitti360
+from vsrd.iou import bev_and_3d_iou
 
 SEQUENCE = "2013_05_28_drive_0000_sync"
 WIDTH, HEIGHT = 240, 100
@@ -183,15 +184,23 @@ def test_cosine_anneal_end_points():
     assert abs(cosine_anneal(1.0, 0.1, 0.5) - 0.55) < 1e-12
 
 
-def _mean_bev_iou(result, target) -> float:
+def _mean_ious(result, target) -> tuple[float, float]:
+    """Mean BEV and 3D IoU of the optimised boxes with the truth (``vsrd.iou``), after checking
+    the BEV values against the independent raster estimate above."""
     camera = torch.eye(4, dtype=torch.float64)
     centre, yaw = boxes_in_camera(result, camera)
-    ious = []
+    bevs, ious = [], []
     for box, instance_id in enumerate(result.instance_ids):
         car = next(c for c in CARS if c[0] + 26000 == instance_id)
         t_centre, t_size, t_yaw = car_in_camera(car, target.target_frame)
-        ious.append(bev_iou(centre[box], result.size[box], yaw[box], t_centre, t_size, t_yaw))
-    return float(np.mean(ious))
+        estimate = np.array([[*centre[box], *result.size[box], yaw[box]]])
+        truth = np.array([[*t_centre, *t_size, t_yaw]])
+        bev, iou3d = bev_and_3d_iou(estimate, truth)
+        raster = bev_iou(centre[box], result.size[box], yaw[box], t_centre, t_size, t_yaw)
+        assert abs(float(np.ravel(bev)[0]) - raster) < 0.02
+        bevs.append(float(np.ravel(bev)[0]))
+        ious.append(float(np.ravel(iou3d)[0]))
+    return float(np.mean(bevs)), float(np.mean(ious))
 
 
 def test_optimisation_raises_iou_with_truth(scene):
@@ -200,11 +209,12 @@ def test_optimisation_raises_iou_with_truth(scene):
     views = load_views(sequence, target, target.view_frames, config.targets)
     config = config.with_steps(1)
     initial = optimise_target(views, config)
-    assert _mean_bev_iou(initial, target) < 0.05  # all boxes start 50 m ahead
+    assert _mean_ious(initial, target) == (0.0, 0.0)  # all boxes start 50 m ahead
     config = scene_config().with_steps(200)
     result = optimise_target(views, config)
     assert sorted(result.instance_ids) == sorted(target.instance_ids)
-    assert _mean_bev_iou(result, target) > 0.45
+    bev, iou3d = _mean_ious(result, target)
+    assert bev > 0.45 and iou3d > 0.35
     history = result.loss_history
     assert history[0]["step"] == 0 and history[-1]["step"] == 199 and result.steps == 200
     assert history[-1]["projection"] < 0.2 * history[0]["projection"]
