@@ -133,6 +133,9 @@ class RenderConfig:
     """Scene SDF = softmin-weighted sum of instance SDFs (released code); False: exact min."""
     perturb: bool = True
     """Jitter the stratified coarse samples."""
+    residual_margin: float | None = None
+    """Evaluate the residual field only where the cuboid SDF is below this (metres), 0 farther
+    out (a speed approximation); None = everywhere (paper)."""
 
 
 @dataclass(frozen=True)

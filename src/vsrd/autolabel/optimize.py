@@ -294,7 +294,8 @@ def optimise_target(
                 temperature=cosine_anneal(render.temperature_start, render.temperature_end, progress),
                 use_residual=residual_on, eikonal=residual_on,
                 cos_anneal_ratio=progress if render.cos_anneal else 1.0,
-                soft=render.soft_union, perturb=render.perturb, generator=generator,
+                soft=render.soft_union, residual_margin=render.residual_margin,
+                perturb=render.perturb, generator=generator,
             )
             silhouette = silhouette_loss(rendered.labels, batch.targets[:, instance_of_box])
             total = total + losses.silhouette_weight * silhouette
