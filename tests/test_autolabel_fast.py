@@ -273,3 +273,21 @@ def test_projection_search_recovers_a_turned_car_from_several_views():
     turned = float(torch.remainder(yaw[1] - yaws[1], math.pi))
     assert min(turned, math.pi - turned) < 0.2
     assert np.all(np.isfinite(size.numpy()))
+
+
+def test_reachable_only_render_is_close_to_the_dense_soft_union():
+    """Dropping the boxes a ray cannot reach from its soft union changes the labels little,
+    less so as the temperature falls; gradients still reach every box a ray meets."""
+    scene = _scene([[-1.5, 0.5, 9.0], [2.5, 0.3, 14.0], [8.0, 0.5, 30.0]],
+                   [[4.0, 1.6, 1.8], [4.2, 1.5, 1.8], [4.0, 1.5, 1.8]], [-1.2, 0.3, 0.0])
+    origins, directions = _rays(300, seed=2)
+    errors = []
+    for temperature in (0.5, 0.1):
+        common = dict(margin=1.5, coarse_samples=16, fine_samples=16, std=0.3,
+                      temperature=temperature, use_residual=False, eikonal=False, perturb=False)
+        dense = scene.render_in_boxes(origins, directions, reachable_only=False, **common)
+        sparse = scene.render_in_boxes(origins, directions, reachable_only=True, **common)
+        errors.append(float((dense.labels - sparse.labels).abs().mean()))
+    assert errors[0] < 0.02 and errors[1] < errors[0] + 1e-12
+    sparse.labels.sum().backward()
+    assert scene.boxes.location.grad[:2].abs().sum() > 0

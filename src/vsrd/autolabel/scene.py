@@ -9,12 +9,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import torch
-from jaxtyping import Float
+from jaxtyping import Bool, Float
 from torch import Tensor, nn
 
 from vsrd.autolabel import rendering
 from vsrd.autolabel.intervals import merged_interval, ray_box_intervals
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField, cuboid_sdf
+
+
+UNREACHED_DISTANCE = 1e3
+"""SDF (metres) given to a box a ray cannot reach in :meth:`SilhouetteScene.reachable_instance_sdf`."""
 
 
 @dataclass
@@ -95,6 +99,26 @@ class SilhouetteScene(nn.Module):
             near_box = distances.detach() < residual_margin
             distances = distances + self.residual.forward_masked(local, near_box)
         return distances.transpose(0, 1).reshape(*batch_shape, self.boxes.num_boxes)
+
+    def reachable_instance_sdf(
+        self, points: Float[Tensor, "R S 3"], reach: Bool[Tensor, "R N"]
+    ) -> Float[Tensor, "R S N"]:
+        """Cuboid SDF (no residual) of each ray's points to the boxes that ray can reach only;
+        every other (ray, box) pair gets :data:`UNREACHED_DISTANCE`, so the soft union there
+        is the soft-min over the reachable boxes (the fast renderer's shortcut: a ray's points
+        are at least the slab margin from every box it cannot reach)."""
+        rays, samples, _ = points.shape
+        ray_index, box_index = reach.nonzero(as_tuple=True)
+        cos_sin = self.boxes.decode_cos_sin()[box_index]
+        cos, sin = cos_sin[:, 0, None], cos_sin[:, 1, None]
+        offset = points[ray_index] - self.boxes.decode_centre()[box_index][:, None, :]
+        x, y, z = offset.unbind(dim=-1)
+        local = torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
+        half_size = self.boxes.decode_half_size()[box_index][:, None, :].expand_as(local)
+        values = cuboid_sdf(local, half_size)
+        distances = points.new_full((rays, self.boxes.num_boxes, samples), UNREACHED_DISTANCE)
+        distances = distances.index_put((ray_index, box_index), values)
+        return distances.transpose(1, 2)
 
     def render(
         self,
@@ -181,6 +205,7 @@ class SilhouetteScene(nn.Module):
         cos_anneal_ratio: float = 1.0,
         soft: bool = True,
         residual_margin: float | None = None,
+        reachable_only: bool = True,
         perturb: bool = True,
         generator: torch.Generator | None = None,
     ) -> SceneRender:
@@ -200,8 +225,13 @@ class SilhouetteScene(nn.Module):
         NeuS's telescoping transmittance was measured and made it worse (that light also adds
         to the labels), so it is not done.
 
+        With ``reachable_only`` (and no residual), a ray's points are compared only with the
+        boxes whose grown slab it crosses (:meth:`reachable_instance_sdf`): the others are at
+        least ``margin`` away, and their softmin weight is dropped.
+
         Args:
             margin: metres each box is grown by before the slab test.
+            reachable_only: evaluate each ray's SDF only for the boxes it reaches.
             Others as in :meth:`render`.
         """
         if coarse_samples < 2:
@@ -223,6 +253,7 @@ class SilhouetteScene(nn.Module):
             return SceneRender(labels=rendered, opacity=opacity, eikonal=eikonal_term)
         hit_origins, hit_directions = origins[hit], directions[hit]
         start, stop = start[hit], stop[hit]
+        reach = intervals.hit[hit] if reachable_only and not use_residual else None
         coarse = rendering.stratified_samples_between(
             start, stop, coarse_samples, perturb=perturb, generator=generator
         )
@@ -230,9 +261,11 @@ class SilhouetteScene(nn.Module):
         coarse = torch.cat([start[:, None], coarse, stop[:, None]], dim=-1)
         with torch.no_grad():
             coarse_points = hit_origins[:, None, :] + coarse[..., None] * hit_directions[:, None, :]
-            coarse_sdf, _ = union(
-                self.instance_sdf(coarse_points, use_residual, residual_margin), temperature
-            )
+            if reach is None:
+                coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
+            else:
+                coarse_instance_sdf = self.reachable_instance_sdf(coarse_points, reach)
+            coarse_sdf, _ = union(coarse_instance_sdf, temperature)
             coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
             coarse_weights = rendering.weights_from_alpha(coarse_alpha)
             fine = rendering.sample_pdf(
@@ -243,6 +276,7 @@ class SilhouetteScene(nn.Module):
             hit_origins, hit_directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
+            reach=reach,
         )
         rows = hit.nonzero(as_tuple=True)[0]
         rendered = rendered.index_put((rows,), inner.labels)
@@ -262,13 +296,15 @@ class SilhouetteScene(nn.Module):
         cos_anneal_ratio: float = 1.0,
         soft: bool = True,
         residual_margin: float | None = None,
+        reach: Bool[Tensor, "R N"] | None = None,
     ) -> SceneRender:
         """The differentiable part of :meth:`render`: render at given sorted sample distances
         (metres, no gradient through them), one section between each consecutive pair.
 
         The SDF is evaluated at section midpoints; its gradient there (autograd, with a graph
         when gradients are enabled) gives the normal whose cosine with the ray enters the
-        cos-anneal trick, and the eikonal term.
+        cos-anneal trick, and the eikonal term. ``reach`` (no residual): evaluate each ray only
+        against the boxes it can reach (:meth:`reachable_instance_sdf`).
         """
         union = soft_union if soft else hard_union
         distances = distances.detach()
@@ -278,7 +314,10 @@ class SilhouetteScene(nn.Module):
         with torch.enable_grad():
             points = origins[:, None, :] + midpoints[..., None] * directions[:, None, :]
             points = points.detach().requires_grad_(True)
-            instance_sdf = self.instance_sdf(points, use_residual, residual_margin)
+            if reach is None or use_residual:
+                instance_sdf = self.instance_sdf(points, use_residual, residual_margin)
+            else:
+                instance_sdf = self.reachable_instance_sdf(points, reach)
             scene_sdf, labels = union(instance_sdf, temperature)
             (gradient,) = torch.autograd.grad(
                 scene_sdf.sum(), points, create_graph=building_graph

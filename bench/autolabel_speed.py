@@ -1,0 +1,192 @@
+"""Speed and quality of the ``fast`` auto-labeling preset against ``paper``, in one run.
+
+Usage (resumable: finished targets are skipped on rerun)::
+
+    python bench/autolabel_speed.py --work /tmp/vsrd-speed [--data exact noisy] \
+        [--fast-targets 26] [--paper-targets 1] [--paper-steps 30] [--threads 1]
+
+1. Generates the default ``vsrd synth`` sequence (``exact``) and the same scene with pose noise
+   (5 cm, 0.2 degrees per frame) and mask noise (``noisy``: +-2 px morphology, 1 px blur), unless
+   they exist.
+2. ``fast``: labels ``--fast-targets`` targets (spread evenly; default all) with the fast preset.
+   ``paper``: labels ``--paper-targets`` of them with the paper preset, its step count cut to
+   ``--paper-steps`` (the warm-up keeps its share, so seconds per step average the same mix of
+   RDF-off and RDF-on steps as the full 3000); its seconds per target at 3000 steps are
+   extrapolated from that. ``paper`` is never tuned.
+3. Prints seconds per step and per target (wall time of load + optimisation + scoring + writing)
+   of both, their ratio, and AP (R40, static and all cars, Easy / Hard) of each preset's labels
+   on the group frames of its targets (ground truth by ``frame_ground_truth`` with the true
+   poses, read only to evaluate).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vsrd.autolabel.config import AutolabelConfig, paper_preset
+from vsrd.autolabel.fast import FastConfig, fast_preset, optimise_target_fast
+from vsrd.autolabel.optimize import load_views, optimise_target, score_boxes
+from vsrd.autolabel.run import group_labels, label_path, plan_targets, target_record, target_record_path
+from vsrd.autolabel.targets import Target, spread_evenly
+from vsrd.data.export_gt import frame_ground_truth, read_true_poses
+from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti_labels import read_kitti_labels, write_kitti_labels, write_text_atomic
+from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.evaluation import evaluate_frames
+
+DATA = {
+    "exact": SynthConfig(progress=False),
+    "noisy": SynthConfig(progress=False, pose_noise_translation=0.05, pose_noise_rotation=0.2,
+                         mask_morphology_px=2, mask_blur_px=1.0),
+}
+"""The bench sequences: the default synthetic scene, exact and with pose + mask noise."""
+
+
+def label_one(sequence, target: Target, out: Path, config: AutolabelConfig,
+              fast: FastConfig | None) -> dict:
+    """Label one target with either loop (as ``run.label_target``); the record's ``wall`` is
+    the whole time: loading, optimisation, scoring and writing."""
+    started = time.perf_counter()
+    views = load_views(sequence, target, target.view_frames, config.targets,
+                       with_sdfs=config.losses.use_silhouette)
+    if fast is None:
+        boxes = optimise_target(views, config)
+    else:
+        boxes = optimise_target_fast(views, config, fast)
+    del views
+    group_views = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
+    confidence = score_boxes(boxes, group_views, config.optim.projection_near)
+    for frame, objects in group_labels(boxes, confidence, group_views,
+                                       config.optim.projection_near).items():
+        write_kitti_labels(label_path(out, sequence.name, frame), objects)
+    record = target_record(target, boxes, confidence, group_views, config)
+    record["wall"] = time.perf_counter() - started
+    write_text_atomic(target_record_path(out, sequence.name, target.target_frame),
+                      json.dumps(record, indent=1))
+    return record
+
+
+def evaluate(sequence, ground_truth, true_poses, out: Path, frames: list[int]) -> dict:
+    """AP40 (Easy, Hard) at 0.5 for BEV and 3D, static and all cars."""
+    gt, moving, pred = [], [], []
+    for frame in frames:
+        labels, flags, _ = frame_ground_truth(sequence, ground_truth, frame,
+                                              true_poses.get(frame))
+        gt.append(labels)
+        moving.append(flags)
+        path = label_path(out, sequence.name, frame)
+        pred.append(read_kitti_labels(path) if path.is_file() else [])
+    table = {}
+    for objects in ("static", "all"):
+        ap = evaluate_frames(gt, pred, gt_moving=moving, objects=objects).ap["AP40"]
+        table[objects] = {metric: (ap[metric]["0.5"]["easy"], ap[metric]["0.5"]["hard"])
+                          for metric in ("bev", "3d")}
+    return table
+
+
+def run_preset(name, sequence, targets, out, config, fast) -> dict:
+    records = []
+    for target in targets:
+        path = target_record_path(out, sequence.name, target.target_frame)
+        if path.is_file():
+            records.append(json.loads(path.read_text()))
+            continue
+        record = label_one(sequence, target, out, config, fast)
+        print(f"  {name}: target {target.target_frame} ({len(target.instance_ids)} cars) "
+              f"{record['wall']:.1f} s, {record['steps']} steps", flush=True)
+        records.append(record)
+    steps = sum(r["steps"] for r in records)
+    return {
+        "targets": [t.target_frame for t in targets],
+        "steps_per_target": steps / len(records),
+        "seconds_per_step": sum(r["seconds"] for r in records) / steps,
+        "seconds_per_target": float(np.mean([r["wall"] for r in records])),
+        "loading_per_target": float(np.mean([r["wall"] - r["seconds"] for r in records])),
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-speed"))
+    parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
+    parser.add_argument("--fast-targets", type=int, default=None, help="default: all")
+    parser.add_argument("--paper-targets", type=int, default=1)
+    parser.add_argument("--paper-steps", type=int, default=30)
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    fast_config, fast = fast_preset()
+    paper_config = paper_preset().with_steps(args.paper_steps)
+    report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
+              "machine": "2-core CPU sandbox, no GPU", "threads": args.threads, "data": {}}
+    for data in args.data:
+        synth = DATA[data]
+        root = args.work / data
+        if not (root / "data_3d_bboxes" / "train" / f"{synth.sequence_name}.xml").is_file():
+            generate_sequence(root, synth)
+        sequence = read_kitti360(root, synth.sequence_name)
+        ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
+        true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
+        targets, _ = plan_targets(sequence, fast_config)
+        pick = lambda count: [targets[i] for i in spread_evenly(  # noqa: E731
+            list(range(len(targets))), min(count, len(targets)))]
+        fast_targets = pick(args.fast_targets or len(targets))
+        paper_targets = pick(args.paper_targets)
+        print(f"{data}: {len(targets)} targets; fast on {len(fast_targets)}, paper "
+              f"({args.paper_steps} steps) on {[t.target_frame for t in paper_targets]}")
+        entry = {}
+        for name, config, extra, chosen in (
+            ("paper", paper_config, None, paper_targets),
+            ("fast", fast_config, fast, fast_targets),
+        ):
+            out = args.work / f"{data}-{name}-{config.optim.steps}"
+            result = run_preset(name, sequence, chosen, out, config, extra)
+            frames = sorted(f for t in chosen for f in t.group_frames)
+            result["ap"] = evaluate(sequence, ground_truth, true_poses, out, frames)
+            if name == "fast" and len(chosen) > len(paper_targets):
+                paper_frames = sorted(f for t in paper_targets for f in t.group_frames)
+                result["ap_on_paper_frames"] = evaluate(sequence, ground_truth, true_poses, out,
+                                                        paper_frames)
+            entry[name] = result
+        paper = entry["paper"]
+        paper["seconds_per_target_at_3000"] = (
+            paper["loading_per_target"] + paper["seconds_per_step"] * 3000)
+        entry["ratio_per_target"] = paper["seconds_per_target_at_3000"] / entry["fast"]["seconds_per_target"]
+        entry["ratio_per_step"] = paper["seconds_per_step"] / entry["fast"]["seconds_per_step"]
+        report["data"][data] = entry
+    (args.work / "report.json").write_text(json.dumps(report, indent=1))
+    print_report(report, args.paper_steps)
+
+
+def print_report(report: dict, paper_steps: int) -> None:
+    cell = lambda pair: "/".join("-" if v is None else f"{v:.1f}" for v in pair)  # noqa: E731
+    print(f"\n{report['machine']}, {report['threads']} torch thread(s), {report['date']}\n")
+    print("| data | preset | targets | steps/target | s/step | s/target | "
+          "static BEV@0.5 E/H | static 3D@0.5 E/H | all BEV@0.5 E/H | all 3D@0.5 E/H |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for data, entry in report["data"].items():
+        for name in ("paper", "fast"):
+            r = entry[name]
+            seconds = f"{r['seconds_per_target']:.1f}"
+            if name == "paper":
+                seconds += f" ({paper_steps} steps); {r['seconds_per_target_at_3000']:.0f} at 3000"
+            tables = [("ap", "")] + ([("ap_on_paper_frames", " (paper's frames)")]
+                                     if "ap_on_paper_frames" in r else [])
+            for key, label in tables:
+                ap = r[key]
+                print(f"| {data} | {name}{label} | {len(r['targets'])} | "
+                      f"{r['steps_per_target']:.0f} | {r['seconds_per_step']:.3f} | {seconds} | "
+                      f"{cell(ap['static']['bev'])} | {cell(ap['static']['3d'])} | "
+                      f"{cell(ap['all']['bev'])} | {cell(ap['all']['3d'])} |")
+        print(f"| {data} | paper / fast | | | {entry['ratio_per_step']:.1f}x | "
+              f"{entry['ratio_per_target']:.0f}x | | | | |")
+
+
+if __name__ == "__main__":
+    main()
