@@ -12,8 +12,9 @@ changes, each measured in ``bench/autolabel_speed.md``:
 - a shorter schedule, fewer rays and samples per step;
 - the Hungarian matching is recomputed every ``rematch_every`` steps (boxes start matched to
   their own instance);
-- the loop stops once no box has moved more than ``stop_translation`` / ``stop_rotation`` over
-  the last ``stop_window`` steps (after ``min_steps``).
+- the loop stops once at most ``stop_moving_fraction`` of the boxes moved more than
+  ``stop_translation`` / ``stop_rotation`` over the last ``stop_window`` steps (after
+  ``min_steps``).
 
 Reads only the :class:`~vsrd.autolabel.optimize.TargetViews` (masks, poses, intrinsics), never
 3D ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels.
@@ -68,9 +69,12 @@ class FastConfig:
     stop_window: int = 50
     """Steps over which the box motion is measured for the stopping test."""
     stop_translation: float = 0.02
-    """Stop when no box centre moved more than this (metres) over the window..."""
+    """A box counts as moving if its centre moved more than this (metres) over the window..."""
     stop_rotation: float = 0.01
-    """...and no yaw turned more than this (radians)."""
+    """...or its yaw turned more than this (radians)."""
+    stop_moving_fraction: float = 0.2
+    """Stop once at most this fraction of the boxes is still moving (a car that really moves
+    never settles under the static-world assumption and must not keep the others working)."""
 
 
 def initial_boxes(
@@ -115,14 +119,25 @@ def build_initialised_scene(
     return SilhouetteScene(boxes, residual).to(centre.device)
 
 
-def box_motion(
-    before: tuple[torch.Tensor, torch.Tensor], after: tuple[torch.Tensor, torch.Tensor]
-) -> tuple[float, float]:
-    """Largest centre displacement (metres) and yaw change (radians, wrapped) between two
-    ``(centre, yaw)`` snapshots of the boxes."""
-    translation = float((after[0] - before[0]).norm(dim=-1).max())
+def moving_fraction(
+    before: tuple[torch.Tensor, torch.Tensor],
+    after: tuple[torch.Tensor, torch.Tensor],
+    translation: float,
+    rotation: float,
+) -> float:
+    """Fraction of the boxes whose centre moved more than ``translation`` metres or whose yaw
+    turned more than ``rotation`` radians (wrapped) between two ``(centre, yaw)`` snapshots.
+
+    Example:
+        >>> moving_fraction((torch.zeros(2, 3), torch.zeros(2)),
+        ...                 (torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 0.0]]), torch.zeros(2)),
+        ...                 0.1, 0.1)
+        0.5
+    """
+    moved = (after[0] - before[0]).norm(dim=-1) > translation
     turn = torch.remainder(after[1] - before[1] + torch.pi, 2 * torch.pi) - torch.pi
-    return translation, float(turn.abs().max())
+    moving = moved | (turn.abs() > rotation)
+    return float(moving.double().mean()) if moving.numel() else 0.0
 
 
 def optimise_target_fast(
@@ -216,8 +231,10 @@ def optimise_target_fast(
             with torch.no_grad():
                 snapshot = (scene.boxes.decode_centre().clone(), scene.boxes.decode()[2].clone())
             if snapshots and step >= fast.min_steps:
-                moved, turned = box_motion(snapshots[-1][1], snapshot)
-                stopping = moved < fast.stop_translation and turned < fast.stop_rotation
+                still_moving = moving_fraction(
+                    snapshots[-1][1], snapshot, fast.stop_translation, fast.stop_rotation
+                )
+                stopping = still_moving <= fast.stop_moving_fraction
             snapshots.append((step, snapshot))
         if step % optim.log_every == 0 or last or stopping:
             record = {
