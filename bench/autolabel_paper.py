@@ -78,6 +78,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-bench-autolabel"))
     parser.add_argument("--targets", type=int, default=4, help="targets labeled (spread evenly)")
+    parser.add_argument("--target-frames", type=int, nargs="+", default=None,
+                        help="label these target frames instead of --targets spread evenly")
     parser.add_argument("--steps", type=int, default=None, help="override the preset's 3000 steps")
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     parser.add_argument("--device", default="cpu")
@@ -92,8 +94,11 @@ def main() -> None:
     sequence = read_kitti360(root, synth.sequence_name)
     ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
     all_targets, skipped = plan_targets(sequence, paper_preset())
-    chosen = [all_targets[i] for i in spread_evenly(list(range(len(all_targets))),
-                                                    min(args.targets, len(all_targets)))]
+    if args.target_frames:
+        chosen = [t for t in all_targets if t.target_frame in set(args.target_frames)]
+    else:
+        chosen = [all_targets[i] for i in spread_evenly(list(range(len(all_targets))),
+                                                        min(args.targets, len(all_targets)))]
     print(f"{len(all_targets)} targets ({len(skipped)} groups skipped); labeling frames "
           f"{[t.target_frame for t in chosen]} with {[len(t.instance_ids) for t in chosen]} cars")
     frames = sorted(f for t in chosen for f in t.group_frames)
@@ -121,7 +126,8 @@ def main() -> None:
             "evaluation": evaluate_variant(sequence, ground_truth, out, frames),
         }
     steps = args.steps or paper_preset().optim.steps
-    (args.work / f"report-{'-'.join(args.variants)}-{steps}.json").write_text(
+    subset = "-".join(str(t.target_frame) for t in chosen) if args.target_frames else len(chosen)
+    (args.work / f"report-{'-'.join(args.variants)}-{steps}-{subset}.json").write_text(
         json.dumps(report, indent=1))
     print_table(report)
 
