@@ -240,7 +240,8 @@ def test_single_view_initialisation_falls_back_to_the_height_when_the_bottom_is_
 
 
 def test_projection_search_recovers_a_turned_car_from_several_views():
-    config = InitialisationConfig(car_size=(4.0, 1.6, 1.8), search_steps=150, search_lr=0.05)
+    config = InitialisationConfig(car_size=(4.0, 1.6, 1.8), search_steps=150, search_lr=0.05,
+                                  yaw_hypotheses=4)
     ground_y = config.camera_height - 0.8
     centres = [[-4.0, ground_y, 14.0], [3.5, ground_y, 20.0]]
     sizes = [[4.3, 1.5, 1.8], [4.0, 1.6, 1.8]]

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig
+from vsrd.autolabel.config import AutolabelConfig, LossConfig, OptimConfig, RayConfig, RenderConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
 from vsrd.autolabel.initialisation import (
     InitialisationConfig,
@@ -273,18 +273,18 @@ def optimise_target_fast(
 
 
 def fast_preset() -> tuple[AutolabelConfig, FastConfig]:
-    """The fast preset: the paper's losses and target rules on a short, bounded optimisation
-    (values measured in bench/autolabel_speed.md)."""
-    import dataclasses
-
-    from vsrd.autolabel.config import LossConfig, OptimConfig, RayConfig, RenderConfig
-
+    """The fast preset: the paper's target rules, losses, box parameterisation, learning rates
+    and annealing ends on a short, bounded optimisation (values measured in
+    bench/autolabel_speed.md): 512 rays of 16 + 16 samples inside the grown boxes per step, at
+    most 500 steps (the learning rates decay to 1/100 and std / temperature anneal over them),
+    usually stopped earlier by the motion test, and no residual distance field (it shapes the
+    silhouette, not the box, and costs 3x per step).
+    """
     config = AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=512),
         render=RenderConfig(coarse_samples=16, fine_samples=16),
         losses=LossConfig(use_residual=False),
-        optim=OptimConfig(steps=300, warmup_steps=300, log_every=25),
+        optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
     )
-    del dataclasses
     return config, FastConfig()

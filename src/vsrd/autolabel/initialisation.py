@@ -45,9 +45,11 @@ class InitialisationConfig:
     """A mask box edge this close to the image border counts as cut by it."""
     min_ground_slope: float = 0.02
     """The bottom-edge ray must descend at least this much per unit length to meet the ground."""
-    yaw_hypotheses: int = 4
+    yaw_hypotheses: int = 1
     """Yaws tried per box, spread evenly over [0, pi) starting at ``initial_yaw`` (a box is
-    symmetric under a half turn, so its projection is too). 1 = no search."""
+    symmetric under a half turn, so its projection is too). 1 = refine the initial yaw only:
+    on the bench scene 4 hypotheses were worse (a car turned by 90 degrees with its length
+    squeezed fits the 2D boxes as well; bench/autolabel_speed.md)."""
     search_steps: int = 60
     """Adam steps of the projection-only fit of each hypothesis."""
     search_lr: float = 0.05
