@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, paper_preset
-from vsrd.autolabel.fast import FastConfig, fast_preset, optimise_target_fast
+from vsrd.autolabel.config import AutolabelConfig, fast_preset, paper_preset
+from vsrd.autolabel.fast import optimise_target_fast
 from vsrd.autolabel.optimize import load_views, optimise_target, score_boxes
 from vsrd.autolabel.run import group_labels, label_path, plan_targets, target_record, target_record_path
 from vsrd.autolabel.targets import Target, spread_evenly
@@ -48,17 +48,14 @@ DATA = {
 """The bench sequences: the default synthetic scene, exact and with pose + mask noise."""
 
 
-def label_one(sequence, target: Target, out: Path, config: AutolabelConfig,
-              fast: FastConfig | None) -> dict:
+def label_one(sequence, target: Target, out: Path, config: AutolabelConfig) -> dict:
     """Label one target with either loop (as ``run.label_target``); the record's ``wall`` is
     the whole time: loading, optimisation, scoring and writing."""
     started = time.perf_counter()
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette)
-    if fast is None:
-        boxes = optimise_target(views, config)
-    else:
-        boxes = optimise_target_fast(views, config, fast)
+    optimise = optimise_target if config.fast is None else optimise_target_fast
+    boxes = optimise(views, config)
     del views
     group_views = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
     confidence = score_boxes(boxes, group_views, config.optim.projection_near)
@@ -90,14 +87,14 @@ def evaluate(sequence, ground_truth, true_poses, out: Path, frames: list[int]) -
     return table
 
 
-def run_preset(name, sequence, targets, out, config, fast) -> dict:
+def run_preset(name, sequence, targets, out, config) -> dict:
     records = []
     for target in targets:
         path = target_record_path(out, sequence.name, target.target_frame)
         if path.is_file():
             records.append(json.loads(path.read_text()))
             continue
-        record = label_one(sequence, target, out, config, fast)
+        record = label_one(sequence, target, out, config)
         print(f"  {name}: target {target.target_frame} ({len(target.instance_ids)} cars) "
               f"{record['wall']:.1f} s, {record['steps']} steps", flush=True)
         records.append(record)
@@ -121,7 +118,7 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    fast_config, fast = fast_preset()
+    fast_config = fast_preset()
     paper_config = paper_preset().with_steps(args.paper_steps)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU", "threads": args.threads, "data": {}}
@@ -141,12 +138,12 @@ def main() -> None:
         print(f"{data}: {len(targets)} targets; fast on {len(fast_targets)}, paper "
               f"({args.paper_steps} steps) on {[t.target_frame for t in paper_targets]}")
         entry = {}
-        for name, config, extra, chosen in (
-            ("paper", paper_config, None, paper_targets),
-            ("fast", fast_config, fast, fast_targets),
+        for name, config, chosen in (
+            ("paper", paper_config, paper_targets),
+            ("fast", fast_config, fast_targets),
         ):
             out = args.work / f"{data}-{name}-{config.optim.steps}"
-            result = run_preset(name, sequence, chosen, out, config, extra)
+            result = run_preset(name, sequence, chosen, out, config)
             frames = sorted(f for t in chosen for f in t.group_frames)
             result["ap"] = evaluate(sequence, ground_truth, true_poses, out, frames)
             if name == "fast" and len(chosen) > len(paper_targets):

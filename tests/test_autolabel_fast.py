@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from vsrd.autolabel import rendering
 from vsrd.autolabel.fields import BoxParameters, cuboid_sdf
+from vsrd.autolabel.config import InitialisationConfig
 from vsrd.autolabel.initialisation import (
-    InitialisationConfig,
     boxes_from_mask_boxes,
     project_aligned_boxes,
     refine_by_projection,

@@ -9,9 +9,8 @@ import numpy as np
 import pytest
 import torch
 
-from vsrd.autolabel.config import RayConfig, TargetConfig
-from vsrd.autolabel.fast import fast_preset, initial_boxes, moving_fraction, optimise_target_fast
-from vsrd.autolabel.initialisation import InitialisationConfig
+from vsrd.autolabel.config import InitialisationConfig, RayConfig, TargetConfig, fast_preset
+from vsrd.autolabel.fast import initial_boxes, moving_fraction, optimise_target_fast
 from vsrd.autolabel.optimize import OptimisedBoxes, load_views
 from vsrd.autolabel.run import plan_targets
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
@@ -30,17 +29,16 @@ def tiny(tmp_path_factory):
     return root, config.sequence_name
 
 
-def _small_fast(steps: int) -> tuple:
-    config, fast = fast_preset()
-    config = dataclasses.replace(
-        config.with_steps(steps), targets=TargetConfig(num_sources=4),
-        rays=RayConfig(rays_per_step=128),
-    )
+def _small_fast(steps: int, **fast_changes):
+    config = fast_preset()
     fast = dataclasses.replace(
-        fast, initialisation=InitialisationConfig(yaw_hypotheses=2, search_steps=30),
-        min_steps=20, stop_window=10,
+        config.fast, initialisation=InitialisationConfig(yaw_hypotheses=2, search_steps=30),
+        min_steps=20, stop_window=10, **fast_changes,
     )
-    return config, fast
+    return dataclasses.replace(
+        config.with_steps(steps), targets=TargetConfig(num_sources=4),
+        rays=RayConfig(rays_per_step=128), fast=fast,
+    )
 
 
 def _bev_ious(sequence, ground_truth, target, views, result) -> np.ndarray:
@@ -62,19 +60,19 @@ def _bev_ious(sequence, ground_truth, target, views, result) -> np.ndarray:
 
 def test_fast_loop_fits_the_static_cars_of_a_tiny_sequence(tiny):
     root, name = tiny
-    config, fast = _small_fast(steps=60)
+    config = _small_fast(steps=60)
     sequence = read_kitti360(root, name)
     ground_truth = read_kitti360_ground_truth(root, name)  # evaluation only
     targets, _ = plan_targets(sequence, config)
     target = targets[0]
     views = load_views(sequence, target, target.view_frames, config.targets)
-    result = optimise_target_fast(views, config, fast)
+    result = optimise_target_fast(views, config)
     assert sorted(result.instance_ids) == sorted(target.instance_ids)
     assert 20 <= result.steps <= 60 and len(result.loss_history) >= 2
     assert np.isfinite(result.centre).all() and np.isfinite(result.yaw).all()
     ious = _bev_ious(sequence, ground_truth, target, views, result)
     start = OptimisedBoxes(target.instance_ids, *(
-        value.double().numpy() for value in initial_boxes(views, config, fast)))
+        value.double().numpy() for value in initial_boxes(views, config, config.fast)))
     start_ious = _bev_ious(sequence, ground_truth, target, views, start)
     # The optimisation improves on its (already fair) mask initialisation.
     assert start_ious.mean() > 0.2 and ious.mean() > start_ious.mean() + 0.02, (start_ious, ious)
@@ -94,15 +92,50 @@ def test_moving_fraction_counts_boxes_over_either_tolerance():
 
 def test_fast_loop_stops_early_once_the_boxes_settle(tiny):
     root, name = tiny
-    config, fast = _small_fast(steps=400)
     # Generous tolerances: a settled scene stops at the first check after min_steps.
-    fast = dataclasses.replace(fast, stop_translation=10.0, stop_rotation=10.0)
+    config = _small_fast(steps=400, stop_translation=10.0, stop_rotation=10.0)
     sequence = read_kitti360(root, name)
     targets, _ = plan_targets(sequence, config)
     config = dataclasses.replace(config, losses=dataclasses.replace(config.losses,
                                                                     use_silhouette=False))
     views = load_views(sequence, targets[0], targets[0].view_frames, config.targets,
                        with_sdfs=False)
-    result = optimise_target_fast(views, config, fast)
-    assert result.steps == fast.min_steps + 1
-    assert result.loss_history[-1]["step"] == fast.min_steps
+    result = optimise_target_fast(views, config)
+    assert result.steps == config.fast.min_steps + 1
+    assert result.loss_history[-1]["step"] == config.fast.min_steps
+
+
+def test_fast_is_the_default_preset_and_paper_is_unchanged():
+    from vsrd.autolabel.config import AutolabelConfig, paper_preset, preset
+    from vsrd.commands.autolabel import Autolabel
+
+    from pathlib import Path
+
+    assert Autolabel(root=Path("r"), out=Path("o")).preset == "fast"
+    fast = preset("fast")
+    assert fast.preset == "fast" and fast.fast is not None
+    # The paper preset keeps the released code's values and its own loop.
+    paper = paper_preset()
+    assert paper.fast is None and paper == AutolabelConfig(preset="paper")
+    assert (paper.optim.steps, paper.rays.rays_per_step, paper.render.coarse_samples,
+            paper.render.fine_samples, paper.losses.use_residual) == (3000, 1000, 100, 100, True)
+    # The fast preset shares the paper's target rules, losses, box ranges and learning rates.
+    assert fast.targets == paper.targets and fast.boxes == paper.boxes
+    assert (fast.optim.box_lr, fast.losses.projection_weight, fast.losses.silhouette_weight) == (
+        paper.optim.box_lr, paper.losses.projection_weight, paper.losses.silhouette_weight)
+    assert fast.to_dict()["fast"]["initialisation"]["camera_height"] == 1.55
+
+
+def test_label_sequence_runs_the_fast_loop(tiny, tmp_path):
+    import json
+
+    from vsrd.autolabel.run import label_sequence
+
+    root, name = tiny
+    config = _small_fast(steps=25)
+    sequence = read_kitti360(root, name)
+    summary = label_sequence(sequence, tmp_path / "out", config, max_targets=1, progress=False)
+    assert summary.labeled == 1
+    record = json.loads(next((tmp_path / "out" / "targets" / name).glob("*.json")).read_text())
+    assert record["preset"] == "fast" and record["config"]["fast"]["min_steps"] == 20
+    assert record["steps"] <= 25 and record["boxes"]

@@ -1,7 +1,12 @@
 """Configuration of multi-view 3D auto-labeling: frozen dataclasses and the named presets.
 
 Every tunable constant of the labeling pipeline lives here; modules receive these objects (or
-plain values taken from them) as explicit arguments. Two presets:
+plain values taken from them) as explicit arguments. Three presets:
+
+``fast`` (the default)
+    The paper's target rules, losses, box parameterisation, learning rates and annealing ends on
+    a short, bounded optimisation (:mod:`vsrd.autolabel.fast`; measured in
+    ``bench/autolabel_speed.md``).
 
 ``paper``
     The released code's values (DESIGN.md, "Auto-labeling: the faithful preset"), unchanged.
@@ -183,6 +188,60 @@ class OptimConfig:
 
 
 @dataclass(frozen=True)
+class InitialisationConfig:
+    """Priors and search of the fast preset's box initialisation from the masks (metres,
+    radians, pixels; :mod:`vsrd.autolabel.initialisation`)."""
+
+    camera_height: float = _CAMERA_HEIGHT
+    """Height of the camera above the road along gravity (KITTI-360's rig: about 1.55 m)."""
+    car_size: tuple[float, float, float] = (4.0, 1.6, 1.8)
+    """Prior (length, height, width) of a car."""
+    initial_yaw: float = -math.pi / 2
+    """Yaw of the single-view estimate: heading along the optical axis (cars along the road)."""
+    border_px: float = 2.0
+    """A mask box edge this close to the image border counts as cut by it."""
+    min_ground_slope: float = 0.02
+    """The bottom-edge ray must descend at least this much per unit length to meet the ground."""
+    yaw_hypotheses: int = 1
+    """Yaws tried per box, spread evenly over [0, pi) starting at ``initial_yaw`` (a box is
+    symmetric under a half turn, so its projection is too). 1 = refine the initial yaw only:
+    on the bench scene 4 hypotheses were worse (a car turned by 90 degrees with its length
+    squeezed fits the 2D boxes as well; bench/autolabel_speed.md)."""
+    search_steps: int = 60
+    """Adam steps of the projection-only fit of each hypothesis (0 = single-view estimate)."""
+    search_lr: float = 0.05
+    """Learning rate of that fit (raw box parameters)."""
+
+
+@dataclass(frozen=True)
+class FastConfig:
+    """What the fast loop (:func:`vsrd.autolabel.fast.optimise_target_fast`) adds."""
+
+    initialisation: InitialisationConfig = field(default_factory=InitialisationConfig)
+    """Box initialisation from the masks (priors, yaw search)."""
+    margin_std_factor: float = 3.0
+    """Boxes are grown by ``max(margin_min, margin_std_factor * std)`` metres before the ray-box
+    slab test that bounds the samples; the residual (if on) is evaluated within that distance."""
+    margin_min: float = 0.5
+    """Smallest growth of the boxes for the slab test (metres)."""
+    reachable_only: bool = True
+    """Soft-min each ray's points over the boxes it reaches only (cuboids without residual)."""
+    rematch_every: int = 10
+    """Recompute the Hungarian matching every this many steps."""
+    min_steps: int = 100
+    """Never stop before this many steps."""
+    stop_window: int = 50
+    """Steps over which the box motion is measured for the stopping test."""
+    stop_translation: float = 0.02
+    """A box counts as moving if its centre moved more than this (metres) over the window..."""
+    stop_rotation: float = 0.01
+    """...or its yaw turned more than this (radians)."""
+    stop_moving_fraction: float = 0.2
+    """Stop once at most this fraction of the boxes is still moving (a car that really moves
+    never settles under the static-world assumption and must not keep the others working)."""
+
+
+@dataclass(frozen=True)
 class AutolabelConfig:
     """Everything that determines a labeling run."""
 
@@ -195,6 +254,9 @@ class AutolabelConfig:
     render: RenderConfig = field(default_factory=RenderConfig)
     losses: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
+    fast: FastConfig | None = None
+    """None: the paper's loop (:func:`vsrd.autolabel.optimize.optimise_target`); else the fast
+    loop with these settings (:func:`vsrd.autolabel.fast.optimise_target_fast`)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-able values."""
@@ -228,7 +290,24 @@ def quick_preset() -> AutolabelConfig:
     )
 
 
-PRESETS = {"paper": paper_preset, "quick": quick_preset}
+def fast_preset() -> AutolabelConfig:
+    """The default: the paper's target rules, losses, box parameterisation, learning rates and
+    annealing ends on a short, bounded optimisation (measured in bench/autolabel_speed.md):
+    boxes start from their masks; 512 rays per step of 16 + 16 samples inside the boxes grown
+    by a few NeuS std; at most 500 steps (learning rates decay to 1/100, std and temperature
+    anneal over them), usually stopped earlier by the motion test; no residual distance field
+    (it shapes the silhouette, not the box, and costs about 3x per step)."""
+    return AutolabelConfig(
+        preset="fast",
+        rays=RayConfig(rays_per_step=512),
+        render=RenderConfig(coarse_samples=16, fine_samples=16),
+        losses=LossConfig(use_residual=False),
+        optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
+        fast=FastConfig(),
+    )
+
+
+PRESETS = {"fast": fast_preset, "paper": paper_preset, "quick": quick_preset}
 """Named presets, by the name the CLI accepts."""
 
 

@@ -25,17 +25,12 @@ from __future__ import annotations
 import logging
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
 
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, LossConfig, OptimConfig, RayConfig, RenderConfig
+from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
-from vsrd.autolabel.initialisation import (
-    InitialisationConfig,
-    boxes_from_mask_boxes,
-    refine_by_projection,
-)
+from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
 from vsrd.autolabel.losses import projection_loss, silhouette_loss
 from vsrd.autolabel.optimize import (
     OptimisedBoxes,
@@ -49,32 +44,6 @@ from vsrd.autolabel.rays import RaySampler, rays_in_frame
 from vsrd.autolabel.scene import SilhouetteScene
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class FastConfig:
-    """What the fast loop adds to an :class:`~vsrd.autolabel.config.AutolabelConfig`."""
-
-    initialisation: InitialisationConfig = field(default_factory=InitialisationConfig)
-    """Box initialisation from the masks (priors, yaw search)."""
-    margin_std_factor: float = 3.0
-    """Boxes are grown by ``max(margin_min, margin_std_factor * std)`` metres before the ray-box
-    slab test that bounds the samples."""
-    margin_min: float = 0.5
-    """Smallest growth of the boxes for the slab test (metres)."""
-    rematch_every: int = 10
-    """Recompute the Hungarian matching every this many steps."""
-    min_steps: int = 100
-    """Never stop before this many steps."""
-    stop_window: int = 50
-    """Steps over which the box motion is measured for the stopping test."""
-    stop_translation: float = 0.02
-    """A box counts as moving if its centre moved more than this (metres) over the window..."""
-    stop_rotation: float = 0.01
-    """...or its yaw turned more than this (radians)."""
-    stop_moving_fraction: float = 0.2
-    """Stop once at most this fraction of the boxes is still moving (a car that really moves
-    never settles under the static-world assumption and must not keep the others working)."""
 
 
 def initial_boxes(
@@ -101,7 +70,7 @@ def initial_boxes(
 def build_initialised_scene(
     centre: torch.Tensor, size: torch.Tensor, yaw: torch.Tensor, config: AutolabelConfig
 ) -> SilhouetteScene:
-    """Boxes at the given start (and the residual field when enabled), on their device."""
+    """Boxes at the given start (and the residual field when enabled), on the CPU."""
     boxes = BoxParameters(
         centre.shape[0], config.boxes.location_range, config.boxes.half_size_range,
         centre.detach().float().cpu(), size.detach().float().cpu(), yaw.detach().float().cpu(),
@@ -116,7 +85,7 @@ def build_initialised_scene(
             distance_scale=r.distance_scale, output_offset=r.output_offset,
             distinct_embeddings=r.distinct_embeddings,
         )
-    return SilhouetteScene(boxes, residual).to(centre.device)
+    return SilhouetteScene(boxes, residual)
 
 
 def moving_fraction(
@@ -143,29 +112,33 @@ def moving_fraction(
 def optimise_target_fast(
     views: TargetViews,
     config: AutolabelConfig,
-    fast: FastConfig = FastConfig(),
     device: torch.device | str = "cpu",
     on_log: Callable[[dict[str, float]], None] | None = None,
 ) -> OptimisedBoxes:
     """Fit one box per target instance to the views' masks, fast (see the module docstring).
+    Same arguments and result as :func:`~vsrd.autolabel.optimize.optimise_target`;
+    ``seconds`` includes the initialisation.
 
     Args:
         views: from :func:`~vsrd.autolabel.optimize.load_views`, target first; needs
             ``instance_sdfs`` when the silhouette loss is on.
-        config: the losses, schedule and sampling sizes (e.g. the ``fast`` preset).
-        fast: initialisation, sample bounds, matching and stopping.
+        config: the losses, schedule and sampling sizes; ``config.fast`` (default
+            :class:`~vsrd.autolabel.config.FastConfig` if None) the initialisation, sample
+            bounds, matching and stopping.
         on_log: called with each loss-history record.
     """
     if config.losses.use_silhouette and views.instance_sdfs is None:
         raise ValueError("the silhouette loss needs views loaded with with_sdfs=True")
+    fast = config.fast if config.fast is not None else FastConfig()
     started = time.perf_counter()
-    views = views.to(device)
     optim, render, losses = config.optim, config.render, config.losses
     num_boxes = len(views.instance_ids)
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(optim.seed)
-        centre, size, yaw = initial_boxes(views, config, fast)
-        scene = build_initialised_scene(centre, size, yaw, config)
+        # The initialisation is a few small CPU problems; the loop runs on ``device``.
+        centre, size, yaw = initial_boxes(views.to("cpu"), config, fast)
+        scene = build_initialised_scene(centre, size, yaw, config).to(device)
+    views = views.to(device)
     optimizer, scheduler = build_optimizer(scene, config)
     generator = torch.Generator(device=device).manual_seed(optim.seed)
     sampler = None
@@ -211,7 +184,7 @@ def optimise_target_fast(
                 use_residual=residual_on, eikonal=residual_on,
                 cos_anneal_ratio=progress if render.cos_anneal else 1.0,
                 soft=render.soft_union, residual_margin=std * fast.margin_std_factor,
-                perturb=render.perturb, generator=generator,
+                reachable_only=fast.reachable_only, perturb=render.perturb, generator=generator,
             )
             silhouette = silhouette_loss(rendered.labels, batch.targets[:, instance_of_box])
             total = total + losses.silhouette_weight * silhouette
@@ -267,24 +240,6 @@ def optimise_target_fast(
         steps=step + 1,
         seconds=time.perf_counter() - started,
     )
-    if hasattr(result, "nonfinite_steps"):
-        result.nonfinite_steps = nonfinite_steps
+    result.nonfinite_steps = nonfinite_steps
     return result
 
-
-def fast_preset() -> tuple[AutolabelConfig, FastConfig]:
-    """The fast preset: the paper's target rules, losses, box parameterisation, learning rates
-    and annealing ends on a short, bounded optimisation (values measured in
-    bench/autolabel_speed.md): 512 rays of 16 + 16 samples inside the grown boxes per step, at
-    most 500 steps (the learning rates decay to 1/100 and std / temperature anneal over them),
-    usually stopped earlier by the motion test, and no residual distance field (it shapes the
-    silhouette, not the box, and costs 3x per step).
-    """
-    config = AutolabelConfig(
-        preset="fast",
-        rays=RayConfig(rays_per_step=512),
-        render=RenderConfig(coarse_samples=16, fine_samples=16),
-        losses=LossConfig(use_residual=False),
-        optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
-    )
-    return config, FastConfig()

@@ -20,40 +20,14 @@ gravity-aligned frame (``p_camera = aligned_to_camera @ p_aligned``); metres, ra
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
+from vsrd.autolabel.config import InitialisationConfig
 from vsrd.autolabel.fields import BoxParameters
 from vsrd.autolabel.losses import projection_loss_per_instance
 from vsrd.geometry import box_corners, projected_box_2d
-
-
-@dataclass(frozen=True)
-class InitialisationConfig:
-    """Priors and search of the mask-based box initialisation (metres, radians, pixels)."""
-
-    camera_height: float = 1.55
-    """Height of the camera above the road along gravity (KITTI-360's rig: about 1.55 m)."""
-    car_size: tuple[float, float, float] = (4.0, 1.6, 1.8)
-    """Prior (length, height, width) of a car."""
-    initial_yaw: float = -math.pi / 2
-    """Yaw of the single-view estimate: heading along the optical axis (cars along the road)."""
-    border_px: float = 2.0
-    """A mask box edge this close to the image border counts as cut by it."""
-    min_ground_slope: float = 0.02
-    """The bottom-edge ray must descend at least this much per unit length to meet the ground."""
-    yaw_hypotheses: int = 1
-    """Yaws tried per box, spread evenly over [0, pi) starting at ``initial_yaw`` (a box is
-    symmetric under a half turn, so its projection is too). 1 = refine the initial yaw only:
-    on the bench scene 4 hypotheses were worse (a car turned by 90 degrees with its length
-    squeezed fits the 2D boxes as well; bench/autolabel_speed.md)."""
-    search_steps: int = 60
-    """Adam steps of the projection-only fit of each hypothesis."""
-    search_lr: float = 0.05
-    """Learning rate of that fit (raw box parameters)."""
 
 
 def _support(

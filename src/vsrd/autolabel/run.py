@@ -26,6 +26,7 @@ import numpy as np
 import torch
 
 from vsrd.autolabel.config import AutolabelConfig
+from vsrd.autolabel.fast import optimise_target_fast
 from vsrd.autolabel.optimize import (
     OptimisedBoxes,
     TargetViews,
@@ -145,7 +146,8 @@ def label_target(
     """Optimise one target, write its group's labels, then its record; returns the record."""
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette)
-    boxes = optimise_target(views, config, device, on_log=on_log)
+    optimise = optimise_target if config.fast is None else optimise_target_fast
+    boxes = optimise(views, config, device, on_log=on_log)
     del views
     group_views = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
     confidence = score_boxes(boxes, group_views, config.optim.projection_near)
