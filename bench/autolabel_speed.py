@@ -13,6 +13,9 @@ Usage (resumable: finished targets are skipped on rerun)::
    ``--paper-steps`` (the warm-up keeps its share, so seconds per step average the same mix of
    RDF-off and RDF-on steps as the full 3000); its seconds per target at 3000 steps are
    extrapolated from that. ``paper`` is never tuned.
+   ``paper-projection`` (unless ``--no-reference``): the paper preset with the projection loss
+   only, all 3000 steps, on the fast targets: the cheap part of ``paper`` at its full schedule,
+   a quality reference (the full ``paper`` costs hours per target on a CPU).
 3. Prints seconds per step and per target (wall time of load + optimisation + scoring + writing)
    of both, their ratio, and AP (R40, static and all cars, Easy / Hard) of each preset's labels
    on the group frames of its targets (ground truth by ``frame_ground_truth`` with the true
@@ -22,6 +25,7 @@ Usage (resumable: finished targets are skipped on rerun)::
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -116,10 +120,15 @@ def main() -> None:
     parser.add_argument("--paper-targets", type=int, default=1)
     parser.add_argument("--paper-steps", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--no-reference", action="store_true",
+                        help="skip the paper-projection row (paper preset, projection loss only, "
+                             "all 3000 steps, on the fast targets)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     fast_config = fast_preset()
     paper_config = paper_preset().with_steps(args.paper_steps)
+    reference_config = dataclasses.replace(
+        paper_preset(), losses=dataclasses.replace(paper_preset().losses, use_silhouette=False))
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU", "threads": args.threads, "data": {}}
     for data in args.data:
@@ -138,15 +147,15 @@ def main() -> None:
         print(f"{data}: {len(targets)} targets; fast on {len(fast_targets)}, paper "
               f"({args.paper_steps} steps) on {[t.target_frame for t in paper_targets]}")
         entry = {}
-        for name, config, chosen in (
-            ("paper", paper_config, paper_targets),
-            ("fast", fast_config, fast_targets),
-        ):
+        runs = [("paper", paper_config, paper_targets), ("fast", fast_config, fast_targets)]
+        if not args.no_reference:
+            runs.append(("paper-projection", reference_config, fast_targets))
+        for name, config, chosen in runs:
             out = args.work / f"{data}-{name}-{config.optim.steps}"
             result = run_preset(name, sequence, chosen, out, config)
             frames = sorted(f for t in chosen for f in t.group_frames)
             result["ap"] = evaluate(sequence, ground_truth, true_poses, out, frames)
-            if name == "fast" and len(chosen) > len(paper_targets):
+            if name != "paper" and len(chosen) > len(paper_targets):
                 paper_frames = sorted(f for t in paper_targets for f in t.group_frames)
                 result["ap_on_paper_frames"] = evaluate(sequence, ground_truth, true_poses, out,
                                                         paper_frames)
@@ -168,7 +177,9 @@ def print_report(report: dict, paper_steps: int) -> None:
           "static BEV@0.5 E/H | static 3D@0.5 E/H | all BEV@0.5 E/H | all 3D@0.5 E/H |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for data, entry in report["data"].items():
-        for name in ("paper", "fast"):
+        for name in ("paper", "fast", "paper-projection"):
+            if name not in entry:
+                continue
             r = entry[name]
             seconds = f"{r['seconds_per_target']:.1f}"
             if name == "paper":

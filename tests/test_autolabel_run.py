@@ -147,7 +147,11 @@ def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_pa
     copy = tmp_path / "no_boxes"
     shutil.copytree(root, copy)
     shutil.rmtree(copy / "data_3d_bboxes")
-    (copy / "data_poses" / name / "cam0_to_world_true.txt").unlink(missing_ok=True)
+    true_poses = copy / "data_poses" / name / "cam0_to_world_true.txt"
+    visibility = copy / "synthetic" / name / "visibility.json"
+    assert visibility.is_file()  # the generator writes it: deleting it must be a real deletion
+    true_poses.unlink(missing_ok=True)
+    visibility.unlink()
 
     def refuse(*args, **kwargs):
         raise AssertionError("labeling read 3D ground truth")
