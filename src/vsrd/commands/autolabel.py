@@ -62,9 +62,7 @@ class Autolabel:
     sequence: str | None = None
     """KITTI-360 sequence name, e.g. 2013_05_28_drive_0000_sync (not needed for a plain folder)."""
     preset: Literal["fast", "paper", "quick"] = "fast"
-    """Configuration preset: fast (default: boxes start from their masks, rays sampled only near
-    the boxes, short schedule; minutes per sequence), paper (the released code's values, hours
-    per target on a CPU) or quick (tiny, for smoke runs)."""
+    """Configuration preset: fast (default; seconds per target), paper (the released code's values; hours per target on a CPU) or quick (tiny, for smoke runs)."""
     frames: str | None = None
     """Only use frames a <= index < b, written a:b (either side may be empty)."""
     device: Literal["cpu", "cuda"] = "cpu"
