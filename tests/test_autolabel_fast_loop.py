@@ -139,3 +139,15 @@ def test_label_sequence_runs_the_fast_loop(tiny, tmp_path):
     record = json.loads(next((tmp_path / "out" / "targets" / name).glob("*.json")).read_text())
     assert record["preset"] == "fast" and record["config"]["fast"]["min_steps"] == 20
     assert record["steps"] <= 25 and record["boxes"]
+    # The optimised scene is saved beside the record and reproduces its boxes.
+    from vsrd.autolabel.fast import build_initialised_scene
+    from vsrd.autolabel.run import scene_state_path
+
+    state = torch.load(scene_state_path(tmp_path / "out", name, record["target_frame"]))
+    count = len(record["boxes"])
+    scene = build_initialised_scene(torch.zeros(count, 3), torch.full((count, 3), 2.0),
+                                    torch.zeros(count), config)
+    scene.load_state_dict(state)
+    centre, _, _ = scene.boxes.decode()
+    np.testing.assert_allclose(centre.detach().numpy(),
+                               [box["centre"] for box in record["boxes"]], atol=1e-5)

@@ -39,6 +39,7 @@ from vsrd.autolabel.optimize import (
     cosine_anneal,
     match_instances,
     project_boxes,
+    scene_state_on_cpu,
 )
 from vsrd.autolabel.rays import RaySampler, rays_in_frame
 from vsrd.autolabel.scene import SilhouetteScene
@@ -241,5 +242,6 @@ def optimise_target_fast(
         seconds=time.perf_counter() - started,
     )
     result.nonfinite_steps = nonfinite_steps
+    result.scene_state = scene_state_on_cpu(scene)
     return result
 

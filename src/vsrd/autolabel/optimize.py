@@ -168,6 +168,8 @@ class OptimisedBoxes:
         steps: steps run; seconds: wall time of the loop.
         nonfinite_steps: steps whose gradients held NaN or inf; their update was skipped (the
             parameters stay finite), as mixed-precision loss scalers do.
+        scene_state: the optimised scene's ``state_dict`` on the CPU (boxes and residual
+            field), saved beside the target record for reports.
     """
 
     instance_ids: tuple[int, ...]
@@ -178,6 +180,7 @@ class OptimisedBoxes:
     steps: int = 0
     seconds: float = 0.0
     nonfinite_steps: int = 0
+    scene_state: dict[str, Tensor] | None = None
 
 
 def _finite_gradients(module: torch.nn.Module) -> bool:
@@ -185,6 +188,11 @@ def _finite_gradients(module: torch.nn.Module) -> bool:
     return all(
         bool(torch.isfinite(p.grad).all()) for p in module.parameters() if p.grad is not None
     )
+
+
+def scene_state_on_cpu(scene: SilhouetteScene) -> dict[str, Tensor]:
+    """Detached CPU copy of a scene's ``state_dict``."""
+    return {name: value.detach().cpu().clone() for name, value in scene.state_dict().items()}
 
 
 def build_scene(num_boxes: int, config: AutolabelConfig, device: torch.device | str) -> SilhouetteScene:
@@ -334,6 +342,7 @@ def optimise_target(
         steps=optim.steps,
         seconds=seconds,
         nonfinite_steps=nonfinite_steps,
+        scene_state=scene_state_on_cpu(scene),
     )
 
 

@@ -6,6 +6,8 @@ Outputs under ``out``:
 - ``targets/<sequence>/<target_frame:010d>.json``: one record per target (boxes in the aligned
   target frame and in the target camera, confidences, loss history, timing, config). Written
   last, so its presence marks the target finished; a rerun skips finished targets.
+- ``targets/<sequence>/<target_frame:010d>.pt``: the optimised scene's ``state_dict`` (boxes'
+  raw parameters, residual field), for reports; written just before the record.
 - ``labels/<sequence>/<frame:010d>.txt``: KITTI labels (16 columns, score = confidence) for every
   frame of the target's group, boxes carried there by the poses (static world assumption), 2D
   box = the projected box clipped to the image; boxes that project outside a frame are left out.
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -46,6 +49,23 @@ log = logging.getLogger(__name__)
 
 def target_record_path(out: Path, sequence: str, frame: int) -> Path:
     return Path(out) / "targets" / sequence / f"{frame:010d}.json"
+
+
+def scene_state_path(out: Path, sequence: str, frame: int) -> Path:
+    """The optimised scene's ``state_dict`` (torch.save) beside the target record."""
+    return Path(out) / "targets" / sequence / f"{frame:010d}.pt"
+
+
+def save_atomic(state: dict, path: Path) -> None:
+    """``torch.save`` so that readers never see a half-written file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    temporary = path.with_name(f".{path.name}.tmp")
+    try:
+        torch.save(state, temporary)
+        os.replace(temporary, path)
+    except BaseException:
+        temporary.unlink(missing_ok=True)
+        raise
 
 
 def label_path(out: Path, sequence: str, frame: int) -> Path:
@@ -156,6 +176,8 @@ def label_target(
     ).items():
         write_kitti_labels(label_path(out, sequence.name, frame), objects)
     record = target_record(target, boxes, confidence, group_views, config)
+    if boxes.scene_state is not None:
+        save_atomic(boxes.scene_state, scene_state_path(out, sequence.name, target.target_frame))
     write_text_atomic(target_record_path(out, sequence.name, target.target_frame),
                       json.dumps(record, indent=1))
     return record
