@@ -6,9 +6,11 @@ three groups and exponential decay, cosine-annealed NeuS std and union temperatu
 changes, each measured in ``bench/autolabel_speed.md``:
 
 - every box starts from its own mask (:mod:`vsrd.autolabel.initialisation`: ground plane / box
-  height pinhole estimate, then a projection-only yaw search), not all at one point 50 m ahead;
+  height pinhole estimate, then a short projection-only refinement, optionally over several
+  yaws), not all at one point 50 m ahead;
 - rays are sampled only inside the boxes grown by a margin of a few NeuS std
-  (:meth:`SilhouetteScene.render_in_boxes`), not over 0-100 m;
+  (:meth:`SilhouetteScene.render_in_boxes`), not over 0-100 m, and each ray's soft union runs
+  over the boxes it reaches only;
 - a shorter schedule, fewer rays and samples per step;
 - the Hungarian matching is recomputed every ``rematch_every`` steps (boxes start matched to
   their own instance);
@@ -51,7 +53,7 @@ def initial_boxes(
     views: TargetViews, config: AutolabelConfig, fast: FastConfig
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """``(centre, size, yaw)`` of one box per target instance (column order of ``views``),
-    gravity-aligned frame: the single-view estimate, then the projection-only yaw search."""
+    gravity-aligned frame: the single-view estimate, then the projection-only refinement."""
     init = fast.initialisation
     start = boxes_from_mask_boxes(
         views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
