@@ -288,7 +288,7 @@ def test_reachable_only_render_is_close_to_the_dense_soft_union():
                       temperature=temperature, use_residual=False, eikonal=False, perturb=False)
         dense = scene.render_in_boxes(origins, directions, reachable_only=False, **common)
         sparse = scene.render_in_boxes(origins, directions, reachable_only=True, **common)
-        errors.append(float((dense.labels - sparse.labels).abs().mean()))
+        errors.append(float((dense.labels - sparse.labels).abs().mean().detach()))
     assert errors[0] < 0.02 and errors[1] < errors[0] + 1e-12
     sparse.labels.sum().backward()
     assert scene.boxes.location.grad[:2].abs().sum() > 0
