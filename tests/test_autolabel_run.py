@@ -170,3 +170,16 @@ def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_pa
     assert record["boxes"] and all(np.isfinite(b["centre_camera"]).all() for b in record["boxes"])
     for frame in record["group_frames"]:
         assert label_path(out, name, frame).is_file()
+
+
+def test_select_targets_first_or_spread_within_a_shard():
+    from vsrd.autolabel.run import select_targets
+
+    targets = list(range(10))
+    assert select_targets(targets, (0, 1), None) == targets
+    assert select_targets(targets, (1, 2), None) == [1, 3, 5, 7, 9]
+    assert select_targets(targets, (0, 1), 3) == [0, 1, 2]
+    assert select_targets(targets, (0, 1), 3, spread=True) == [1, 5, 8]
+    assert select_targets(targets, (1, 2), 2, spread=True) == [3, 7]
+    assert select_targets(targets, (0, 1), 0, spread=True) == []
+    assert select_targets(targets, (0, 1), 20, spread=True) == targets

@@ -85,7 +85,9 @@ def run_demo(
     sequence = read_kitti360(data, name)
     config = preset(preset_name)
     labels_root = out / "autolabel"
-    summary = label_sequence(sequence, labels_root, config, device=device, max_targets=max_targets)
+    summary = label_sequence(
+        sequence, labels_root, config, device=device, max_targets=max_targets, spread=True
+    )
     labels_dir = labels_root / "labels" / name
 
     gt_root = out / "ground_truth"

@@ -39,7 +39,7 @@ from vsrd.autolabel.optimize import (
     project_boxes,
     score_boxes,
 )
-from vsrd.autolabel.targets import Target, find_targets, visible_ids_by_frame
+from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
 from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
@@ -195,18 +195,36 @@ class RunSummary:
     skipped: list[tuple[int, str]] = field(default_factory=list)
 
 
+def select_targets(
+    targets: list, shard: tuple[int, int], max_targets: int | None, spread: bool = False
+) -> list:
+    """This shard's share of ``targets``, cut to ``max_targets``: the first ones, or with
+    ``spread`` ones spread evenly over the shard's list (a preview of a whole sequence).
+
+    >>> select_targets(list(range(10)), (0, 1), 3)
+    [0, 1, 2]
+    >>> select_targets(list(range(10)), (0, 1), 3, spread=True)
+    [1, 5, 8]
+    """
+    mine = shard_of(targets, *shard)
+    if max_targets is None or max_targets >= len(mine):
+        return mine
+    if not spread:
+        return mine[:max_targets]
+    return [mine[i] for i in spread_evenly(list(range(len(mine))), max_targets)] if max_targets else []
+
+
 def plan_targets(
     sequence: Sequence,
     config: AutolabelConfig,
     shard: tuple[int, int] = (0, 1),
     max_targets: int | None = None,
+    spread: bool = False,
 ) -> tuple[list[Target], list[tuple[int, str]]]:
-    """This shard's targets (first ``max_targets`` of them) and the groups skipped."""
+    """This shard's targets (see :func:`select_targets`) and the groups skipped."""
     ids = visible_ids_by_frame(sequence, config.targets)
     targets, skipped = find_targets(ids, config.targets, sequence.name)
-    mine = shard_of(targets, *shard)
-    if max_targets is not None:
-        mine = mine[:max_targets]
+    mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
 
 
@@ -218,13 +236,14 @@ def label_sequence(
     shard: tuple[int, int] = (0, 1),
     max_targets: int | None = None,
     progress: bool = True,
+    spread: bool = False,
 ) -> RunSummary:
     """Label this shard's targets of a sequence; finished targets (record present) are skipped."""
     from tqdm import tqdm
 
     out = Path(out)
     write_text_atomic(out / "config.json", json.dumps(config.to_dict(), indent=1))
-    targets, skipped = plan_targets(sequence, config, shard, max_targets)
+    targets, skipped = plan_targets(sequence, config, shard, max_targets, spread)
     for frame, reason in skipped:
         log.info("%s: skipping target frame %d: %s", sequence.name, frame, reason)
     summary = RunSummary(targets=len(targets), skipped=skipped)

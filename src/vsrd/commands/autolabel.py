@@ -70,7 +70,9 @@ class Autolabel:
     shard: str | None = None
     """Label only targets whose index is i modulo n, written i/n (default: torchrun RANK/WORLD_SIZE)."""
     max_targets: int | None = None
-    """Label at most this many targets of this shard (the first ones)."""
+    """Label at most this many targets of this shard (the first ones; see --spread-targets)."""
+    spread_targets: bool = False
+    """With --max-targets: pick targets spread evenly over the sequence instead of the first ones."""
     steps: int | None = None
     """Override the preset's optimisation steps (the warm-up keeps its share)."""
     progress: bool = True
@@ -93,7 +95,7 @@ class Autolabel:
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
             summary = label_sequence(
                 sequence, self.out, config, device=device, shard=shard,
-                max_targets=self.max_targets, progress=self.progress,
+                max_targets=self.max_targets, progress=self.progress, spread=self.spread_targets,
             )
         except (DataError, ValueError, FileNotFoundError) as error:
             print(f"vsrd autolabel: error: {error}", file=sys.stderr)

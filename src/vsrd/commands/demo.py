@@ -19,7 +19,8 @@ class Demo:
     """Auto-labeling preset: fast (default), paper (the released code's values; hours on a CPU),
     quick (a smoke test, not meant for label quality)."""
     max_targets: int | None = 6
-    """Label at most this many target frames (each labels its whole group of frames); None = all."""
+    """Label at most this many target frames, spread over the scene (each labels its whole group of
+    frames); None = all."""
     device: Literal["cpu", "cuda"] = "cpu"
     """Where to optimise."""
     report: bool = True
