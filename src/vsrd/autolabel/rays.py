@@ -16,8 +16,6 @@ import torch
 from jaxtyping import Bool, Float, Int64
 from torch import Tensor
 
-from vsrd.geometry import transform_points
-
 _FAR_AWAY = 1e4
 """Signed distance (pixels) given to every pixel of a view in which an instance is absent."""
 

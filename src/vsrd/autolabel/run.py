@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,6 +42,7 @@ from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_
 from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
+from vsrd.files import save_torch_atomic
 
 log = logging.getLogger(__name__)
 
@@ -54,18 +54,6 @@ def target_record_path(out: Path, sequence: str, frame: int) -> Path:
 def scene_state_path(out: Path, sequence: str, frame: int) -> Path:
     """The optimised scene's ``state_dict`` (torch.save) beside the target record."""
     return Path(out) / "targets" / sequence / f"{frame:010d}.pt"
-
-
-def save_atomic(state: dict, path: Path) -> None:
-    """``torch.save`` so that readers never see a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    temporary = path.with_name(f".{path.name}.tmp")
-    try:
-        torch.save(state, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        temporary.unlink(missing_ok=True)
-        raise
 
 
 def label_path(out: Path, sequence: str, frame: int) -> Path:
@@ -177,7 +165,7 @@ def label_target(
         write_kitti_labels(label_path(out, sequence.name, frame), objects)
     record = target_record(target, boxes, confidence, group_views, config)
     if boxes.scene_state is not None:
-        save_atomic(boxes.scene_state, scene_state_path(out, sequence.name, target.target_frame))
+        save_torch_atomic(boxes.scene_state, scene_state_path(out, sequence.name, target.target_frame))
     write_text_atomic(target_record_path(out, sequence.name, target.target_frame),
                       json.dumps(record, indent=1))
     return record

@@ -8,12 +8,13 @@ from __future__ import annotations
 
 import math
 import os
-import tempfile
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from vsrd.files import write_text_atomic
 
 
 class LabelFormatError(ValueError):
@@ -117,19 +118,6 @@ def write_kitti_labels(path: str | os.PathLike, objects: list[KittiObject]) -> N
     """Write a label file atomically (temporary file, then rename)."""
     text = "".join(obj.to_line() + "\n" for obj in objects)
     write_text_atomic(Path(path), text)
-
-
-def write_text_atomic(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` so that readers never see a half-written file."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(handle, "w") as stream:
-            stream.write(text)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
 
 
 def kitti_object_from_box(

@@ -573,7 +573,7 @@ def boxes_xml(cars: list[Car], frames: int) -> str:
                 + _opencv_matrix("transform", transform, "f")
                 + _opencv_matrix("vertices", UNIT_CUBE_VERTICES, "f")
                 + _opencv_matrix("faces", faces, "u")
-                + f"  <label>car</label>\n  <category>vehicle</category>\n"
+                + "  <label>car</label>\n  <category>vehicle</category>\n"
                 + f"  <semanticId>{KITTI360_CAR_KITTI_ID}</semanticId>\n  <instanceId>{car.instance_id}</instanceId>\n"
                 + f"  <index>{index}</index>\n  <timestamp>{stamp}</timestamp>\n  <dynamic>{int(car.moving)}</dynamic>\n"
                 + f"  <start_frame>0</start_frame>\n  <end_frame>{frames - 1}</end_frame>\n"

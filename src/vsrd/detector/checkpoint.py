@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -12,6 +10,7 @@ from torch import nn
 
 from vsrd.detector.config import DetectorConfig, config_to_dict, detector_config_from_dict
 from vsrd.detector.model import MonocularDetector
+from vsrd.files import save_torch_atomic
 
 CHECKPOINT_NAME = "last.pt"
 """File name of the latest checkpoint inside a training output folder."""
@@ -19,16 +18,7 @@ CHECKPOINT_NAME = "last.pt"
 
 def save_checkpoint(path: Path, state: dict[str, Any]) -> None:
     """``torch.save`` to a temporary file beside ``path``, then rename (never half-written)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    handle, temporary = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(handle)
-    try:
-        torch.save(state, temporary)
-        os.replace(temporary, path)
-    except BaseException:
-        Path(temporary).unlink(missing_ok=True)
-        raise
+    save_torch_atomic(state, Path(path))
 
 
 def checkpoint_state(
