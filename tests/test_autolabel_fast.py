@@ -14,12 +14,12 @@ from vsrd.autolabel.fields import BoxParameters, cuboid_sdf
 from vsrd.autolabel.config import InitialisationConfig
 from vsrd.autolabel.initialisation import (
     boxes_from_mask_boxes,
-    project_aligned_boxes,
     refine_by_projection,
 )
 from vsrd.autolabel.intervals import RayBoxIntervals, merged_interval, ray_box_intervals
 from vsrd.autolabel.losses import projection_loss, projection_loss_per_instance
 from vsrd.autolabel.scene import SilhouetteScene
+from vsrd.geometry import project_boxes
 
 LOCATION_RANGE = ((-20.0, 20.0), (-5.0, 5.0), (0.0, 60.0))
 HALF_SIZE_RANGE = ((1.5, 2.5), (0.5, 1.0), (0.5, 1.0))
@@ -190,7 +190,7 @@ def _aligned_to_camera() -> torch.Tensor:
 
 
 def _mask_boxes(centres, sizes, yaws, aligned_to_view) -> tuple[torch.Tensor, torch.Tensor]:
-    projected, valid = project_aligned_boxes(
+    projected, valid = project_boxes(
         torch.tensor(centres, dtype=torch.float64), torch.tensor(sizes, dtype=torch.float64),
         torch.tensor(yaws, dtype=torch.float64), aligned_to_view, K, IMAGE_SIZE, 0.1,
     )
@@ -265,7 +265,7 @@ def test_projection_search_recovers_a_turned_car_from_several_views():
     )
 
     def loss(boxes):
-        projected, _ = project_aligned_boxes(*boxes, aligned_to_view, K, IMAGE_SIZE, 0.1)
+        projected, _ = project_boxes(*boxes, aligned_to_view, K, IMAGE_SIZE, 0.1)
         return projection_loss_per_instance(projected, masks, valid)
 
     assert (loss((centre, size, yaw)) <= loss(alone) + 1e-9).all()

@@ -115,6 +115,25 @@ def projected_box_2d(
     return torch.where(valid[..., None], boxes, torch.zeros_like(boxes)), valid
 
 
+def project_boxes(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, "N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    near: float,
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """2D boxes of N yaw-only boxes (given in one frame, e.g. a target's gravity-aligned frame) in
+    each of V views, ``aligned_to_view`` mapping that frame into each view's camera; edges are
+    clipped at ``near`` metres and the boxes to the image (see :func:`projected_box_2d`)."""
+    corners = box_corners(centre, size, yaw)
+    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
+    in_view = corners[None] @ rotation.transpose(-1, -2) + translation[:, :, None, :]
+    per_box_intrinsics = intrinsics.expand(*in_view.shape[:2], 3, 3)
+    return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near)
+
+
 def kitti_location(
     centre: Float[Tensor, "*batch 3"], size: Float[Tensor, "*batch 3"]
 ) -> Float[Tensor, "*batch 3"]:

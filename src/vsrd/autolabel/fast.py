@@ -40,11 +40,11 @@ from vsrd.autolabel.optimize import (
     build_optimizer,
     cosine_anneal,
     match_instances,
-    project_boxes,
     scene_state_on_cpu,
 )
 from vsrd.autolabel.rays import RaySampler, rays_in_frame
 from vsrd.autolabel.scene import SilhouetteScene
+from vsrd.geometry import project_boxes
 
 log = logging.getLogger(__name__)
 

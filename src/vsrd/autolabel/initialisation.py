@@ -27,7 +27,7 @@ from torch import Tensor
 from vsrd.autolabel.config import InitialisationConfig
 from vsrd.autolabel.fields import BoxParameters
 from vsrd.autolabel.losses import projection_loss_per_instance
-from vsrd.geometry import box_corners, projected_box_2d
+from vsrd.geometry import project_boxes
 
 
 def _support(
@@ -105,23 +105,6 @@ def boxes_from_mask_boxes(
     return torch.stack([centre_x, centre_y, centre_z], dim=-1), size.clone(), yaw
 
 
-def project_aligned_boxes(
-    centre: Float[Tensor, "N 3"],
-    size: Float[Tensor, "N 3"],
-    yaw: Float[Tensor, " N"],
-    aligned_to_view: Float[Tensor, "V 4 4"],
-    intrinsics: Float[Tensor, "3 3"],
-    image_size: tuple[int, int],
-    near: float,
-) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
-    """2D boxes of gravity-aligned boxes in every view (edges clipped at ``near`` metres)."""
-    corners = box_corners(centre, size, yaw)
-    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
-    in_view = corners[None] @ rotation.transpose(-1, -2) + translation[:, :, None, :]
-    return projected_box_2d(in_view, intrinsics.expand(*in_view.shape[:2], 3, 3), image_size,
-                            near=near)
-
-
 def refine_by_projection(
     centre: Float[Tensor, "N 3"],
     size: Float[Tensor, "N 3"],
@@ -163,7 +146,7 @@ def refine_by_projection(
 
     def per_box_loss() -> Tensor:
         box_centre, box_size, box_yaw = boxes.decode()
-        projected, _ = project_aligned_boxes(
+        projected, _ = project_boxes(
             box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(

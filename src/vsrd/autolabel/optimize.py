@@ -32,7 +32,7 @@ from vsrd.autolabel.rays import RaySampler, rays_in_frame, stack_instance_sdfs, 
 from vsrd.autolabel.scene import SilhouetteScene
 from vsrd.autolabel.targets import Target, visible_instances
 from vsrd.data.sequence import DataError, Sequence
-from vsrd.geometry import box_corners, gravity_alignment, projected_box_2d, transform_boxes
+from vsrd.geometry import gravity_alignment, project_boxes, transform_boxes
 
 log = logging.getLogger(__name__)
 
@@ -120,23 +120,6 @@ def load_views(
         instance_sdfs=stack_instance_sdfs(masks, target.instance_ids, sequence.image_size)
         if with_sdfs else None,
     )
-
-
-def project_boxes(
-    centre: Float[Tensor, "N 3"],
-    size: Float[Tensor, "N 3"],
-    yaw: Float[Tensor, "N"],
-    aligned_to_view: Float[Tensor, "V 4 4"],
-    intrinsics: Float[Tensor, "3 3"],
-    image_size: tuple[int, int],
-    near: float,
-) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
-    """2D boxes of aligned-frame boxes in every view (edges clipped at ``near``, image-clipped)."""
-    corners = box_corners(centre, size, yaw)
-    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
-    in_view = corners[None] @ rotation.transpose(-1, -2) + translation[:, :, None, :]
-    per_box_intrinsics = intrinsics.expand(*in_view.shape[:2], 3, 3)
-    return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near)
 
 
 def cosine_anneal(start: float, end: float, progress: float) -> float:

@@ -35,7 +35,6 @@ from vsrd.autolabel.optimize import (
     boxes_in_camera,
     load_views,
     optimise_target,
-    project_boxes,
     score_boxes,
 )
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
@@ -43,6 +42,7 @@ from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
 from vsrd.files import save_torch_atomic
+from vsrd.geometry import project_boxes
 
 log = logging.getLogger(__name__)
 
