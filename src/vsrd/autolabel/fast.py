@@ -39,10 +39,12 @@ from vsrd.autolabel.optimize import (
     TargetViews,
     build_optimizer,
     cosine_anneal,
+    finite_gradients,
     match_instances,
+    ray_sampler,
     scene_state_on_cpu,
 )
-from vsrd.autolabel.rays import RaySampler, rays_in_frame
+from vsrd.autolabel.rays import rays_in_frame
 from vsrd.autolabel.scene import SilhouetteScene
 from vsrd.geometry import project_boxes
 
@@ -144,12 +146,7 @@ def optimise_target_fast(
     views = views.to(device)
     optimizer, scheduler = build_optimizer(scene, config)
     generator = torch.Generator(device=device).manual_seed(optim.seed)
-    sampler = None
-    if losses.use_silhouette:
-        sampler = RaySampler(
-            views.instance_sdfs, config.rays.soft_mask_temperature,
-            hard_targets=config.rays.silhouette_targets == "hard",
-        )
+    sampler = ray_sampler(views, config)
     view_to_aligned = torch.linalg.inv(views.aligned_to_view)
     history: list[dict[str, float]] = []
     instance_of_box = torch.arange(num_boxes, device=device)
@@ -196,7 +193,7 @@ def optimise_target_fast(
                 total = total + losses.eikonal_weight * eikonal
         optimizer.zero_grad(set_to_none=True)
         total.backward()
-        if all(torch.isfinite(p.grad).all() for p in scene.parameters() if p.grad is not None):
+        if finite_gradients(scene):
             optimizer.step()
         else:
             nonfinite_steps += 1

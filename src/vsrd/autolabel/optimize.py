@@ -166,7 +166,17 @@ class OptimisedBoxes:
     scene_state: dict[str, Tensor] | None = None
 
 
-def _finite_gradients(module: torch.nn.Module) -> bool:
+def ray_sampler(views: TargetViews, config: AutolabelConfig) -> RaySampler | None:
+    """The mask-guided ray sampler of a target's views, or None without the silhouette loss."""
+    if not config.losses.use_silhouette:
+        return None
+    return RaySampler(
+        views.instance_sdfs, config.rays.soft_mask_temperature,
+        hard_targets=config.rays.silhouette_targets == "hard",
+    )
+
+
+def finite_gradients(module: torch.nn.Module) -> bool:
     """Whether every gradient of the module's parameters is finite."""
     return all(
         bool(torch.isfinite(p.grad).all()) for p in module.parameters() if p.grad is not None
@@ -247,12 +257,7 @@ def optimise_target(
         scene = build_scene(num_boxes, config, device)
     optimizer, scheduler = build_optimizer(scene, config)
     generator = torch.Generator(device=device).manual_seed(optim.seed)
-    sampler = None
-    if losses.use_silhouette:
-        sampler = RaySampler(
-            views.instance_sdfs, config.rays.soft_mask_temperature,
-            hard_targets=config.rays.silhouette_targets == "hard",
-        )
+    sampler = ray_sampler(views, config)
     view_to_aligned = torch.linalg.inv(views.aligned_to_view)
     history: list[dict[str, float]] = []
     instance_of_box = torch.arange(num_boxes, device=device)
@@ -295,7 +300,7 @@ def optimise_target(
                 total = total + losses.eikonal_weight * eikonal
         optimizer.zero_grad(set_to_none=True)
         total.backward()
-        if _finite_gradients(scene):
+        if finite_gradients(scene):
             optimizer.step()
         else:
             nonfinite_steps += 1
