@@ -185,3 +185,14 @@ def test_export_gt_uses_true_poses_where_the_recorded_ones_are_noisy(root, tmp_p
     (label,) = read_kitti_labels(tmp_path / "gt" / fixture.SEQUENCE / "0000000002.txt")
     centre, _, _ = fixture.car_in_camera(2)
     np.testing.assert_allclose(label.centre, centre, atol=1e-5)  # the true pose, not the noisy one
+
+
+def test_timestamp_falls_back_to_frame_index_at_10_hz():
+    import numpy as np
+
+    from vsrd.data.sequence import Frame, Sequence
+
+    frames = [Frame(4, None, None, np.eye(4)), Frame(7, None, None, np.eye(4), timestamp=12.25)]
+    sequence = Sequence("s", np.eye(3), (8, 8), frames, lambda raw: (raw, {}))
+    assert sequence.timestamp(4) == 0.4
+    assert sequence.timestamp(7) == 12.25

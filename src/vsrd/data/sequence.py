@@ -55,13 +55,20 @@ class Frame:
         image_path: RGB image.
         instance_path: instance map (16-bit PNG).
         cam_to_world: (4, 4) float64, camera (rectified cam0) to world, metres.
+        timestamp: capture time in seconds where the source records it (KITTI-360
+            ``timestamps.txt``, the folder layout's optional timestamps file), else None; use
+            :meth:`Sequence.timestamp`, which falls back to the frame index at 10 Hz.
     """
 
     index: int
     image_path: Path
     instance_path: Path
     cam_to_world: np.ndarray
+    timestamp: float | None = None
 
+
+FALLBACK_FRAME_RATE = 10.0
+"""Frames per second assumed where a sequence records no timestamps (KITTI-360's rate)."""
 
 InstanceDecoder = Callable[[np.ndarray], tuple[np.ndarray, dict[int, str]]]
 """Turns a raw instance map into (ids (H, W) int64 with 0 = no instance, class name per id)."""
@@ -99,6 +106,15 @@ class Sequence:
             return self._by_index[index]
         except KeyError:
             raise DataError(f"{self.name}: frame {index} has no pose or no instance map") from None
+
+    def timestamp(self, index: int) -> float:
+        """Capture time of a frame in seconds: the recorded timestamp, else ``index / 10`` (10 Hz).
+
+        Only differences between frames matter (the motion model integrates over
+        ``t_view - t_target``), so the origin of the clock is arbitrary.
+        """
+        recorded = self.frame(index).timestamp
+        return float(index) / FALLBACK_FRAME_RATE if recorded is None else float(recorded)
 
     def image(self, index: int) -> np.ndarray:
         """(H, W, 3) uint8 RGB image of a frame."""
