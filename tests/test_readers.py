@@ -190,9 +190,11 @@ def test_export_gt_uses_true_poses_where_the_recorded_ones_are_noisy(root, tmp_p
 def test_timestamp_falls_back_to_frame_index_at_10_hz():
     import numpy as np
 
+    from pathlib import Path
+
     from vsrd.data.sequence import Frame, Sequence
 
-    frames = [Frame(4, None, None, np.eye(4)), Frame(7, None, None, np.eye(4), timestamp=12.25)]
+    frames = [Frame(4, Path("a"), Path("b"), np.eye(4)), Frame(7, Path("a"), Path("b"), np.eye(4), timestamp=12.25)]
     sequence = Sequence("s", np.eye(3), (8, 8), frames, lambda raw: (raw, {}))
     assert sequence.timestamp(4) == 0.4
     assert sequence.timestamp(7) == 12.25
