@@ -10,8 +10,9 @@ import pytest
 import torch
 
 from vsrd.autolabel.config import InitialisationConfig, RayConfig, TargetConfig, fast_preset
-from vsrd.autolabel.fast import initial_boxes, moving_fraction, optimise_target_fast
-from vsrd.autolabel.optimize import OptimisedBoxes, load_views
+from vsrd.autolabel.components import mask_start, moving_fraction
+from vsrd.autolabel.loop import OptimisedBoxes, optimise_target
+from vsrd.autolabel.views import load_views
 from vsrd.autolabel.run import plan_targets
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.geometry import transform_boxes
@@ -66,13 +67,13 @@ def test_fast_loop_fits_the_static_cars_of_a_tiny_sequence(tiny):
     targets, _ = plan_targets(sequence, config)
     target = targets[0]
     views = load_views(sequence, target, target.view_frames, config.targets)
-    result = optimise_target_fast(views, config)
+    result = optimise_target(views, config)
     assert sorted(result.instance_ids) == sorted(target.instance_ids)
     assert 20 <= result.steps <= 60 and len(result.loss_history) >= 2
     assert np.isfinite(result.centre).all() and np.isfinite(result.yaw).all()
     ious = _bev_ious(sequence, ground_truth, target, views, result)
     start = OptimisedBoxes(target.instance_ids, *(
-        value.double().numpy() for value in initial_boxes(views, config, config.fast)))
+        value.double().numpy() for value in mask_start(views, config)))
     start_ious = _bev_ious(sequence, ground_truth, target, views, start)
     # The optimisation improves on its (already fair) mask initialisation.
     assert start_ious.mean() > 0.2 and ious.mean() > start_ious.mean() + 0.02, (start_ious, ious)
@@ -100,7 +101,7 @@ def test_fast_loop_stops_early_once_the_boxes_settle(tiny):
                                                                     use_silhouette=False))
     views = load_views(sequence, targets[0], targets[0].view_frames, config.targets,
                        with_sdfs=False)
-    result = optimise_target_fast(views, config)
+    result = optimise_target(views, config)
     assert result.steps == config.fast.min_steps + 1
     assert result.loss_history[-1]["step"] == config.fast.min_steps
 
@@ -140,13 +141,13 @@ def test_label_sequence_runs_the_fast_loop(tiny, tmp_path):
     assert record["preset"] == "fast" and record["config"]["fast"]["min_steps"] == 20
     assert record["steps"] <= 25 and record["boxes"]
     # The optimised scene is saved beside the record and reproduces its boxes.
-    from vsrd.autolabel.fast import build_initialised_scene
+    from vsrd.autolabel.loop import build_scene
     from vsrd.autolabel.run import scene_state_path
 
     state = torch.load(scene_state_path(tmp_path / "out", name, record["target_frame"]))
     count = len(record["boxes"])
-    scene = build_initialised_scene(torch.zeros(count, 3), torch.full((count, 3), 2.0),
-                                    torch.zeros(count), config)
+    scene = build_scene((torch.zeros(count, 3), torch.full((count, 3), 2.0), torch.zeros(count)),
+                        config)
     scene.load_state_dict(state)
     centre, _, _ = scene.boxes.decode()
     np.testing.assert_allclose(centre.detach().numpy(),

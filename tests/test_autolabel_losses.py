@@ -9,7 +9,8 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vsrd.autolabel.losses import box_diou, box_iou, hungarian_match, projection_loss, silhouette_loss
+from vsrd.autolabel.losses import box_diou, box_iou, projection_loss, silhouette_loss
+from vsrd.autolabel.matching import hungarian_match
 
 
 def _t(values):

@@ -19,14 +19,10 @@ from PIL import Image
 
 from vsrd import geometry
 from vsrd.autolabel.config import AutolabelConfig, RenderConfig, TargetConfig, quick_preset
-from vsrd.autolabel.optimize import (
-    boxes_in_camera,
-    cosine_anneal,
-    load_views,
-    optimise_target,
-    project_boxes,
-    score_boxes,
-)
+from vsrd.autolabel.loop import cosine_anneal, optimise_target
+from vsrd.autolabel.scoring import project_group, score_boxes
+from vsrd.autolabel.views import load_views
+from vsrd.geometry import boxes_in_camera, project_boxes
 from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.data.kitti360 import read_kitti360
 from vsrd.iou import bev_and_3d_iou
@@ -188,7 +184,9 @@ def _mean_ious(result, target) -> tuple[float, float]:
     """Mean BEV and 3D IoU of the optimised boxes with the truth (``vsrd.iou``), after checking
     the BEV values against the independent raster estimate above."""
     camera = torch.eye(4, dtype=torch.float64)
-    centre, yaw = boxes_in_camera(result, camera)
+    centre, yaw = boxes_in_camera(torch.from_numpy(result.centre), torch.from_numpy(result.yaw),
+                                  camera)
+    centre, yaw = centre.numpy(), yaw.numpy()
     bevs, ious = [], []
     for box, instance_id in enumerate(result.instance_ids):
         car = next(c for c in CARS if c[0] + 26000 == instance_id)
@@ -223,13 +221,13 @@ def test_optimisation_raises_iou_with_truth(scene):
     assert all(r["eikonal"] == 0 for r in history if r["step"] < warmup)
     assert any(r["eikonal"] > 0 for r in history if r["step"] >= warmup)
     group = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
-    confidence = score_boxes(result, group, near=0.1)
+    confidence = score_boxes(project_group(result, group, near=0.1), group)
     assert confidence.shape == (2,) and (confidence > 0.7).all()
 
 
 @pytest.mark.filterwarnings("ignore:Detected call of `lr_scheduler.step")  # every step skipped
 def test_steps_with_nonfinite_gradients_are_skipped(scene, monkeypatch):
-    import vsrd.autolabel.optimize as optimize
+    import vsrd.autolabel.loop as loop
 
     sequence, config, targets = scene
     target = targets[0]
@@ -237,7 +235,7 @@ def test_steps_with_nonfinite_gradients_are_skipped(scene, monkeypatch):
     config = dataclasses.replace(config, losses=dataclasses.replace(config.losses,
                                                                     use_silhouette=False))
     # sqrt at 0 has an infinite derivative: every gradient of this loss is 0 * inf = NaN.
-    monkeypatch.setattr(optimize, "projection_loss",
+    monkeypatch.setattr(loop, "projection_loss",
                         lambda projected, *args, **kwargs: torch.sqrt((projected * 0).sum()))
     result = optimise_target(views, config.with_steps(3))
     assert result.nonfinite_steps == 3

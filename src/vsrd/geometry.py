@@ -219,3 +219,31 @@ def transform_boxes(
     new_centre = transform_points(transform, centre)
     rotation = transform[:3, :3] @ rotation_y(yaw)
     return new_centre, yaw_from_rotation(rotation)
+
+
+def to_box_local(
+    vectors: Float[Tensor, "*batch 3"],
+    cos: Float[Tensor, "..."],
+    sin: Float[Tensor, "..."],
+) -> Float[Tensor, "*batch 3"]:
+    """Vectors (offsets from a box centre, or directions) in the box's local frame:
+    ``R_y(yaw)^T v = (c x - s z, y, s x + c z)`` with ``(c, s) = (cos yaw, sin yaw)``
+    broadcast against the vectors' leading dimensions. The one box-to-local rotation of the
+    project (fields, intervals and the fast renderer use it).
+
+    Example:
+        >>> to_box_local(torch.tensor([1.0, 2.0, 0.0]), torch.tensor(0.0), torch.tensor(1.0))
+        tensor([0., 2., 1.])
+    """
+    x, y, z = vectors.unbind(dim=-1)
+    return torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
+
+
+def boxes_in_camera(
+    centre: Float[Tensor, "N 3"], yaw: Float[Tensor, " N"], aligned_to_view: Float[Tensor, "4 4"]
+) -> tuple[Float[Tensor, "N 3"], Float[Tensor, " N"]]:
+    """Centres (N, 3) and yaws (N,) of boxes of a target's aligned frame in one view's camera
+    (float64 on the CPU)."""
+    return transform_boxes(
+        aligned_to_view.detach().double().cpu(), centre.double().cpu(), yaw.double().cpu()
+    )

@@ -12,7 +12,8 @@ import torch
 from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
-from vsrd.autolabel.losses import box_iou, hungarian_match
+from vsrd.autolabel.losses import box_iou
+from vsrd.autolabel.matching import hungarian_match
 
 
 def mean_iou_matrix(

@@ -46,6 +46,12 @@ class TargetConfig:
     """Smallest refined mask area (pixels) of an instance that counts as visible in a frame."""
     min_box_side: float = 16.0
     """Smallest side (pixels) of the refined mask's tight 2D box for the instance to count."""
+    source_min_mask_area: int = 1
+    """Smallest refined mask area (pixels) for a target instance to count as visible in a
+    *source* view (released code: 1 pixel). The 128 px / 16 px limits above choose targets and
+    measure co-visibility only; 128 here restores the old rule (every view filtered alike)."""
+    source_min_box_side: float = 1.0
+    """Smallest tight-box side (pixels) of a target instance in a source view (released: 1)."""
     covisibility: float = 0.5
     """eta: a source frame must show at least this fraction of the target's instances."""
     num_sources: int = 16

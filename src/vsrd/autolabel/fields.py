@@ -14,6 +14,7 @@ import torch
 from jaxtyping import Bool, Float
 from torch import Tensor, nn
 from torch.nn.utils.parametrizations import weight_norm
+from vsrd.geometry import to_box_local
 
 
 def cuboid_sdf(
@@ -153,11 +154,8 @@ class BoxParameters(nn.Module):
     def to_local(self, points: Float[Tensor, "P 3"]) -> Float[Tensor, "N P 3"]:
         """Points of the target frame in every box's local frame: ``R_y(yaw)^T (p - centre)``."""
         cos_sin = self.decode_cos_sin()
-        cos, sin = cos_sin[:, 0, None], cos_sin[:, 1, None]
         offset = points[None, :, :] - self.decode_centre()[:, None, :]
-        x, y, z = offset.unbind(dim=-1)
-        # R_y^T = [[c, 0, -s], [0, 1, 0], [s, 0, c]] (rows), applied to each offset.
-        return torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
+        return to_box_local(offset, cos_sin[:, 0, None], cos_sin[:, 1, None])
 
 
 def _field_layer_shapes(

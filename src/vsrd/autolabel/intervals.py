@@ -18,6 +18,8 @@ import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
+from vsrd.geometry import to_box_local
+
 PARALLEL_EPSILON = 1e-12
 """A local direction component below this (absolute) counts as parallel to that slab."""
 
@@ -65,14 +67,8 @@ def ray_box_intervals(
     with torch.no_grad():
         cos, sin = torch.cos(yaw), torch.sin(yaw)
         offset = origins[:, None, :] - centre[None, :, :]
-
-        def to_local(vectors: Tensor) -> Tensor:
-            # R_y^T applied row-wise: (c x - s z, y, s x + c z).
-            x, y, z = vectors.unbind(dim=-1)
-            return torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
-
-        local_origin = to_local(offset)
-        local_direction = to_local(directions[:, None, :].expand_as(offset))
+        local_origin = to_box_local(offset, cos, sin)
+        local_direction = to_box_local(directions[:, None, :].expand_as(offset), cos, sin)
         extent = (half_size + margin)[None, :, :]
         parallel = local_direction.abs() < PARALLEL_EPSILON
         safe_direction = torch.where(parallel, torch.ones_like(local_direction), local_direction)

@@ -1,14 +1,13 @@
-"""Losses of the auto-labeler (paper Sec. 3.1.6) and the Hungarian matching they rely on.
+"""Losses of the auto-labeler (paper Sec. 3.1.6); the matching they rely on is in
+:mod:`vsrd.autolabel.matching`.
 
 2D boxes are ``(x1, y1, x2, y2)`` in pixels with ``x2 >= x1``, ``y2 >= y1``.
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
-from jaxtyping import Bool, Float, Int
-from scipy.optimize import linear_sum_assignment
+from jaxtyping import Bool, Float
 from torch import Tensor
 
 BOX_EPSILON = 1e-9
@@ -84,7 +83,6 @@ def projection_loss(
     return (per_pair * weights).sum() / weights.sum().clamp(min=1.0)
 
 
-
 def projection_loss_per_instance(
     projected: Float[Tensor, "V N 4"],
     mask_boxes: Float[Tensor, "V N 4"],
@@ -106,6 +104,7 @@ def projection_loss_per_instance(
     weights = visible.to(per_pair.dtype)
     return (per_pair * weights).sum(dim=0) / weights.sum(dim=0).clamp(min=1.0)
 
+
 def silhouette_loss(
     rendered: Float[Tensor, "R N"], targets: Float[Tensor, "R N"]
 ) -> Float[Tensor, ""]:
@@ -113,21 +112,3 @@ def silhouette_loss(
     the sampled pixels, mean over rays and instances (rendered clamped to ``[eps, 1 - eps]``)."""
     clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
     return torch.nn.functional.binary_cross_entropy(clamped, targets)
-
-
-def hungarian_match(cost: Float[Tensor, "N M"]) -> tuple[Int[Tensor, " K"], Int[Tensor, " K"]]:
-    """Minimum-cost assignment (scipy's ``linear_sum_assignment``); ``K = min(N, M)`` pairs,
-    rows sorted. Raises ``ValueError`` on NaN or infinite costs.
-
-    Example:
-        >>> hungarian_match(torch.tensor([[1.0, 0.0], [0.0, 1.0]]))
-        (tensor([0, 1]), tensor([1, 0]))
-    """
-    values = cost.detach().cpu().double().numpy()
-    if not np.isfinite(values).all():
-        raise ValueError("matching cost contains NaN or infinite values")
-    rows, cols = linear_sum_assignment(values)
-    return (
-        torch.as_tensor(rows, dtype=torch.long, device=cost.device),
-        torch.as_tensor(cols, dtype=torch.long, device=cost.device),
-    )

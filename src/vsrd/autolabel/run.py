@@ -25,39 +25,28 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from vsrd.autolabel.config import AutolabelConfig
-from vsrd.autolabel.fast import optimise_target_fast
-from vsrd.autolabel.optimize import (
-    OptimisedBoxes,
-    TargetViews,
-    boxes_in_camera,
-    load_views,
-    optimise_target,
-    score_boxes,
+from vsrd.autolabel.loop import OptimisedBoxes, optimise_target
+from vsrd.autolabel.outputs import (
+    group_labels,
+    label_path,
+    scene_state_path,
+    target_record,
+    target_record_path,
+    write_target,
 )
+from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
-from vsrd.conventions import CAR
-from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
+from vsrd.autolabel.views import RefinedMasks, load_views
+from vsrd.data.kitti_labels import KittiObject, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
-from vsrd.files import save_torch_atomic
-from vsrd.geometry import project_boxes
+
+__all__ = [  # the output paths live in outputs; run keeps them importable
+    "label_path", "scene_state_path", "target_record_path", "group_labels", "target_record",
+]
 
 log = logging.getLogger(__name__)
-
-
-def target_record_path(out: Path, sequence: str, frame: int) -> Path:
-    return Path(out) / "targets" / sequence / f"{frame:010d}.json"
-
-
-def scene_state_path(out: Path, sequence: str, frame: int) -> Path:
-    """The optimised scene's ``state_dict`` (torch.save) beside the target record."""
-    return Path(out) / "targets" / sequence / f"{frame:010d}.pt"
-
-
-def label_path(out: Path, sequence: str, frame: int) -> Path:
-    return Path(out) / "labels" / sequence / f"{frame:010d}.txt"
 
 
 def restrict_frames(sequence: Sequence, frames: tuple[int, int] | None) -> Sequence:
@@ -79,68 +68,38 @@ def shard_of(items: list, index: int, count: int) -> list:
     return items[index::count]
 
 
-def group_labels(
-    boxes: OptimisedBoxes, confidence: np.ndarray, group_views: TargetViews, near: float
-) -> dict[int, list[KittiObject]]:
-    """KITTI labels of the boxes in every frame of the group (static world), by frame."""
-    projected, valid = project_boxes(
-        torch.from_numpy(boxes.centre).float(), torch.from_numpy(boxes.size).float(),
-        torch.from_numpy(boxes.yaw).float(), group_views.aligned_to_view.cpu(),
-        group_views.intrinsics.cpu(), group_views.image_size, near,
-    )
-    labels = {}
-    for view, frame in enumerate(group_views.frames):
-        centre, yaw = boxes_in_camera(boxes, group_views.aligned_to_view[view])
-        objects = []
-        for box in range(len(boxes.instance_ids)):
-            if not bool(valid[view, box]) or centre[box, 2] <= 0:
-                continue
-            objects.append(kitti_object_from_box(
-                centre[box], boxes.size[box], float(yaw[box]),
-                tuple(float(v) for v in projected[view, box]), score=float(confidence[box]),
-                type=CAR,
-            ))
-        labels[frame] = objects
-    return labels
+@dataclass
+class LabeledTarget:
+    """One target's results before they are written: boxes, confidences, labels by frame and
+    the JSON record."""
+
+    boxes: OptimisedBoxes
+    confidence: np.ndarray
+    labels: dict[int, list[KittiObject]]
+    record: dict
 
 
-def target_record(
+def optimise_and_score(
+    sequence: Sequence,
     target: Target,
-    boxes: OptimisedBoxes,
-    confidence: np.ndarray,
-    views: TargetViews,
     config: AutolabelConfig,
-) -> dict:
-    """The JSON record of one finished target."""
-    target_camera = torch.eye(4, dtype=torch.float64)
-    target_camera[:3, :3] = views.aligned_to_camera.double().cpu()
-    centre_camera, yaw_camera = boxes_in_camera(boxes, target_camera)
-    return {
-        "sequence": target.sequence,
-        "target_frame": target.target_frame,
-        "group_frames": list(target.group_frames),
-        "source_frames": list(target.source_frames),
-        "instance_ids": list(target.instance_ids),
-        "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),
-        "boxes": [
-            {
-                "instance_id": int(boxes.instance_ids[n]),
-                "centre": boxes.centre[n].tolist(),
-                "size_lhw": boxes.size[n].tolist(),
-                "yaw": float(boxes.yaw[n]),
-                "confidence": float(confidence[n]),
-                "centre_camera": centre_camera[n].tolist(),
-                "yaw_camera": float(yaw_camera[n]),
-            }
-            for n in range(len(boxes.instance_ids))
-        ],
-        "loss_history": boxes.loss_history,
-        "steps": boxes.steps,
-        "nonfinite_steps": boxes.nonfinite_steps,
-        "seconds": boxes.seconds,
-        "preset": config.preset,
-        "config": config.to_dict(),
-    }
+    device: str = "cpu",
+    on_log: Callable[[dict[str, float]], None] | None = None,
+) -> LabeledTarget:
+    """The route of one target: views (masks refined once per frame) -> the loop -> one
+    projection into the group -> confidence and labels -> record. Writes nothing."""
+    masks = RefinedMasks(sequence, config.targets.class_name)
+    views = load_views(sequence, target, target.view_frames, config.targets,
+                       with_sdfs=config.losses.use_silhouette, masks=masks)
+    boxes = optimise_target(views, config, device, on_log=on_log)
+    del views
+    group_views = load_views(sequence, target, target.group_frames, config.targets,
+                             with_sdfs=False, masks=masks)
+    projection = project_group(boxes, group_views, config.optim.projection_near)
+    confidence = score_boxes(projection, group_views)
+    labels = group_labels(boxes, confidence, group_views, projection)
+    record = target_record(target, boxes, confidence, group_views, config)
+    return LabeledTarget(boxes, confidence, labels, record)
 
 
 def label_target(
@@ -152,23 +111,9 @@ def label_target(
     on_log: Callable[[dict[str, float]], None] | None = None,
 ) -> dict:
     """Optimise one target, write its group's labels, then its record; returns the record."""
-    views = load_views(sequence, target, target.view_frames, config.targets,
-                       with_sdfs=config.losses.use_silhouette)
-    optimise = optimise_target if config.fast is None else optimise_target_fast
-    boxes = optimise(views, config, device, on_log=on_log)
-    del views
-    group_views = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
-    confidence = score_boxes(boxes, group_views, config.optim.projection_near)
-    for frame, objects in group_labels(
-        boxes, confidence, group_views, config.optim.projection_near
-    ).items():
-        write_kitti_labels(label_path(out, sequence.name, frame), objects)
-    record = target_record(target, boxes, confidence, group_views, config)
-    if boxes.scene_state is not None:
-        save_torch_atomic(boxes.scene_state, scene_state_path(out, sequence.name, target.target_frame))
-    write_text_atomic(target_record_path(out, sequence.name, target.target_frame),
-                      json.dumps(record, indent=1))
-    return record
+    result = optimise_and_score(sequence, target, config, device, on_log)
+    write_target(out, target, result.boxes, result.labels, result.record)
+    return result.record
 
 
 @dataclass

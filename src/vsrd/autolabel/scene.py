@@ -15,6 +15,7 @@ from torch import Tensor, nn
 from vsrd.autolabel import rendering
 from vsrd.autolabel.intervals import merged_interval, ray_box_intervals
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField, cuboid_sdf
+from vsrd.geometry import to_box_local
 
 
 UNREACHED_DISTANCE = 1e3
@@ -112,8 +113,7 @@ class SilhouetteScene(nn.Module):
         cos_sin = self.boxes.decode_cos_sin()[box_index]
         cos, sin = cos_sin[:, 0, None], cos_sin[:, 1, None]
         offset = points[ray_index] - self.boxes.decode_centre()[box_index][:, None, :]
-        x, y, z = offset.unbind(dim=-1)
-        local = torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
+        local = to_box_local(offset, cos, sin)
         half_size = self.boxes.decode_half_size()[box_index][:, None, :].expand_as(local)
         values = cuboid_sdf(local, half_size)
         distances = points.new_full((rays, self.boxes.num_boxes, samples), UNREACHED_DISTANCE)
@@ -166,22 +166,16 @@ class SilhouetteScene(nn.Module):
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
-        union = soft_union if soft else hard_union
         num_rays = origins.shape[0]
         coarse = rendering.stratified_samples(
             num_rays, coarse_samples, near, far,
             perturb=perturb, generator=generator, dtype=origins.dtype, device=origins.device,
         )
-        with torch.no_grad():
-            coarse_points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
-            coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
-            coarse_sdf, _ = union(coarse_instance_sdf, temperature)
-            coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
-            coarse_weights = rendering.weights_from_alpha(coarse_alpha)
-            fine = rendering.sample_pdf(
-                coarse, coarse_weights, fine_samples, deterministic=not perturb, generator=generator
-            )
-            distances = torch.cat([coarse, fine], dim=-1).sort(dim=-1).values
+        distances = self.coarse_to_fine(
+            origins, directions, coarse, fine_samples, std=std, temperature=temperature,
+            soft=soft, use_residual=use_residual, residual_margin=residual_margin,
+            perturb=perturb, generator=generator,
+        )
         return self.render_sections(
             origins, directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
@@ -236,7 +230,6 @@ class SilhouetteScene(nn.Module):
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
-        union = soft_union if soft else hard_union
         with torch.no_grad():
             centre = self.boxes.decode_centre()
             half_size = self.boxes.decode_half_size()
@@ -259,19 +252,11 @@ class SilhouetteScene(nn.Module):
         )
         # Section ends: the interval's own end points bound the first and last sections.
         coarse = torch.cat([start[:, None], coarse, stop[:, None]], dim=-1)
-        with torch.no_grad():
-            coarse_points = hit_origins[:, None, :] + coarse[..., None] * hit_directions[:, None, :]
-            if reach is None:
-                coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
-            else:
-                coarse_instance_sdf = self.reachable_instance_sdf(coarse_points, reach)
-            coarse_sdf, _ = union(coarse_instance_sdf, temperature)
-            coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
-            coarse_weights = rendering.weights_from_alpha(coarse_alpha)
-            fine = rendering.sample_pdf(
-                coarse, coarse_weights, fine_samples, deterministic=not perturb, generator=generator
-            )
-            distances = torch.cat([coarse, fine], dim=-1).sort(dim=-1).values
+        distances = self.coarse_to_fine(
+            hit_origins, hit_directions, coarse, fine_samples, std=std, temperature=temperature,
+            soft=soft, use_residual=use_residual, residual_margin=residual_margin,
+            perturb=perturb, generator=generator, reach=reach,
+        )
         inner = self.render_sections(
             hit_origins, hit_directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
@@ -282,6 +267,41 @@ class SilhouetteScene(nn.Module):
         rendered = rendered.index_put((rows,), inner.labels)
         opacity = opacity.index_put((rows,), inner.opacity)
         return SceneRender(labels=rendered, opacity=opacity, eikonal=inner.eikonal)
+
+    def coarse_to_fine(
+        self,
+        origins: Float[Tensor, "R 3"],
+        directions: Float[Tensor, "R 3"],
+        coarse: Float[Tensor, "R C"],
+        fine_samples: int,
+        *,
+        std: float,
+        temperature: float,
+        soft: bool,
+        use_residual: bool,
+        residual_margin: float | None,
+        perturb: bool,
+        generator: torch.Generator | None,
+        reach: Bool[Tensor, "R N"] | None = None,
+    ) -> Float[Tensor, "R S"]:
+        """The hierarchical sampling pass of both renderers, without gradients: the scene SDF at
+        the sorted ``coarse`` distances gives NeuS weights, ``fine_samples`` more distances are
+        drawn from them by inverse CDF; returns the sorted union (``S = C + fine_samples``,
+        metres). ``reach`` as in :meth:`render_sections`."""
+        union = soft_union if soft else hard_union
+        with torch.no_grad():
+            points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
+            if reach is None:
+                instance_sdf = self.instance_sdf(points, use_residual, residual_margin)
+            else:
+                instance_sdf = self.reachable_instance_sdf(points, reach)
+            sdf, _ = union(instance_sdf, temperature)
+            alpha = rendering.neus_alpha(sdf[:, :-1], sdf[:, 1:], std)
+            weights = rendering.weights_from_alpha(alpha)
+            fine = rendering.sample_pdf(
+                coarse, weights, fine_samples, deterministic=not perturb, generator=generator
+            )
+            return torch.cat([coarse, fine], dim=-1).sort(dim=-1).values
 
     def render_sections(
         self,

@@ -85,25 +85,37 @@ def tight_box(mask: np.ndarray) -> tuple[float, float, float, float] | None:
     return (float(cols[0]), float(rows[0]), float(cols[-1]), float(rows[-1]))
 
 
-def is_large_enough(instance: Instance, config: TargetConfig) -> bool:
-    """Whether a (refined) instance passes the area and box-side thresholds."""
+def passes_limits(instance: Instance, min_area: float, min_side: float) -> bool:
+    """Whether a (refined) instance has area >= ``min_area`` and both tight-box sides (pixel
+    counts) >= ``min_side``."""
     x1, y1, x2, y2 = instance.box2d
     side = min(x2 - x1 + 1, y2 - y1 + 1)
-    return instance.area >= config.min_mask_area and side >= config.min_box_side
+    return instance.area >= min_area and side >= min_side
+
+
+def is_large_enough(instance: Instance, config: TargetConfig) -> bool:
+    """Whether a (refined) instance passes the target (and co-visibility) thresholds."""
+    return passes_limits(instance, config.min_mask_area, config.min_box_side)
+
+
+def refined_instances(sequence: Sequence, frame: int, class_name: str) -> dict[int, Instance]:
+    """Every non-empty refined instance of ``class_name`` in one frame (no size limits)."""
+    result = {}
+    for instance_id, instance in sequence.instances(frame, class_name).items():
+        mask = refine_mask(instance.mask)
+        box = tight_box(mask)
+        if box is not None:
+            result[instance_id] = Instance(instance_id, instance.class_name, mask, box)
+    return result
 
 
 def visible_instances(sequence: Sequence, frame: int, config: TargetConfig) -> dict[int, Instance]:
-    """Refined instances of the labeled class that pass the size thresholds in one frame."""
-    result = {}
-    for instance_id, instance in sequence.instances(frame, config.class_name).items():
-        mask = refine_mask(instance.mask)
-        box = tight_box(mask)
-        if box is None:
-            continue
-        refined = Instance(instance_id, instance.class_name, mask, box)
-        if is_large_enough(refined, config):
-            result[instance_id] = refined
-    return result
+    """Refined instances of the labeled class that pass the target thresholds in one frame."""
+    return {
+        instance_id: instance
+        for instance_id, instance in refined_instances(sequence, frame, config.class_name).items()
+        if is_large_enough(instance, config)
+    }
 
 
 def visible_ids_by_frame(sequence: Sequence, config: TargetConfig) -> dict[int, tuple[int, ...]]:

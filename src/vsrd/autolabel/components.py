@@ -1,0 +1,277 @@
+"""The named parts of the one optimisation loop (:func:`vsrd.autolabel.loop.optimise_target`)
+and how a configuration picks them (:func:`components_for`).
+
+A part is a plain function (or a small class) in one of the registries below, chosen by name:
+
+- **initialiser** ``(views, config) -> BoxStart``: where the boxes start. ``shared_start``
+  (paper: every box at ``config.boxes.initial_*``), ``mask_start`` (fast: the mask / ground-plane
+  estimate refined by projection, :mod:`vsrd.autolabel.initialisation`).
+- **motion** ``(scene, views) -> ViewBoxes``: the boxes at each view's time, the one place
+  where per-view boxes come from the box parameters. ``static`` (the same box in every view).
+  A motion model (per-box velocity, ``views.timestamps``) is a new entry here.
+- **renderer** ``(scene, origins, directions, schedule, config, generator) -> SceneRender``:
+  ``dense`` (NeuS over ``near..far``, :meth:`SilhouetteScene.render`) or ``in_boxes``
+  (samples bounded to the grown boxes, :meth:`SilhouetteScene.render_in_boxes`).
+- **stopping** ``(config) -> rule``; ``rule(step, scene) -> bool``: ``never`` (paper) or
+  ``settled`` (fast: most boxes stopped moving).
+- **rematch_every**: the Hungarian matching is recomputed every this many steps (1 = paper).
+
+Frames: the target's gravity-aligned frame; metres, radians, pixels.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+from vsrd.autolabel.config import AutolabelConfig, FastConfig
+from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.scene import SceneRender, SilhouetteScene
+from vsrd.autolabel.views import TargetViews
+from vsrd.geometry import project_boxes
+
+BoxStart = tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]
+"""``(centre, size (l, h, w), yaw)`` of the boxes' start, aligned frame, on the CPU."""
+
+
+@dataclass(frozen=True)
+class LoopComponents:
+    """Names of the loop's parts (keys of the registries below) and the matching cadence."""
+
+    initialiser: str
+    renderer: str
+    motion: str
+    stopping: str
+    rematch_every: int
+
+
+@dataclass(frozen=True)
+class StepSchedule:
+    """The annealed values of one step (cosine anneals over ``progress`` in [0, 1])."""
+
+    step: int
+    progress: float
+    std: float
+    """NeuS standard deviation, metres."""
+    temperature: float
+    """Soft-union temperature, metres."""
+    cos_anneal_ratio: float
+    residual_on: bool
+    """Residual field and eikonal term active (after the warm-up, when enabled)."""
+
+
+@dataclass(frozen=True)
+class ViewBoxes:
+    """The boxes as seen at each view's time, aligned frame.
+
+    ``centre`` is (N, 3) and ``yaw`` (N,) when the boxes are the same in every view (static
+    world), or (V, N, 3) and (V, N) when they move; ``size`` (N, 3) in both cases.
+    """
+
+    centre: Float[Tensor, "*v N 3"]
+    size: Float[Tensor, "N 3"]
+    yaw: Float[Tensor, "*v N"]
+
+
+def components_for(config: AutolabelConfig) -> LoopComponents:
+    """The parts a configuration selects: ``config.fast`` None gives the paper's loop, else the
+    fast parts with ``config.fast.rematch_every``. Nothing else of the config picks a part."""
+    if config.fast is None:
+        return LoopComponents("shared_start", "dense", "static", "never", rematch_every=1)
+    return LoopComponents("mask_start", "in_boxes", "static", "settled",
+                          rematch_every=config.fast.rematch_every)
+
+
+def fast_settings(config: AutolabelConfig) -> FastConfig:
+    """``config.fast``, or the default :class:`FastConfig` where a fast part runs without it."""
+    return config.fast if config.fast is not None else FastConfig()
+
+
+# Initialisers ---------------------------------------------------------------------------------
+
+
+def shared_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
+    """Every box at the preset's one initial pose (paper)."""
+    count, boxes = len(views.instance_ids), config.boxes
+    return (
+        torch.tensor(boxes.initial_location).repeat(count, 1),
+        torch.tensor(boxes.initial_size).repeat(count, 1),
+        torch.full((count,), boxes.initial_yaw),
+    )
+
+
+def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
+    """One box per target instance (column order of ``views``) from its target-view mask box:
+    the single-view estimate, then the projection-only refinement (fast)."""
+    init = fast_settings(config).initialisation
+    start = boxes_from_mask_boxes(
+        views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
+        views.image_size, init,
+    )
+    start = tuple(value.to(views.mask_boxes.dtype).to(views.mask_boxes.device) for value in start)
+    if init.yaw_hypotheses < 1 or init.search_steps < 1:
+        return start
+    return refine_by_projection(
+        *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
+        views.image_size, config.boxes.location_range, config.boxes.half_size_range,
+        config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
+        diou_weight=config.losses.diou_weight,
+    )
+
+
+INITIALISERS: dict[str, Callable[[TargetViews, AutolabelConfig], BoxStart]] = {
+    "shared_start": shared_start,
+    "mask_start": mask_start,
+}
+
+
+# Motion models ------------------------------------------------------------------------------
+
+
+def static_boxes(scene: SilhouetteScene, views: TargetViews) -> ViewBoxes:
+    """The same box in every view (static world)."""
+    centre, size, yaw = scene.boxes.decode()
+    return ViewBoxes(centre, size, yaw)
+
+
+MOTION_MODELS: dict[str, Callable[[SilhouetteScene, TargetViews], ViewBoxes]] = {
+    "static": static_boxes,
+}
+
+
+def project_view_boxes(
+    boxes: ViewBoxes, views: TargetViews, near: float
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """2D boxes (pixels) of the boxes in every view, edges clipped at ``near`` metres."""
+    if boxes.centre.dim() == 2:
+        return project_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+                             views.intrinsics, views.image_size, near)
+    per_view = [
+        project_boxes(boxes.centre[v], boxes.size, boxes.yaw[v], views.aligned_to_view[v:v + 1],
+                      views.intrinsics, views.image_size, near)
+        for v in range(views.aligned_to_view.shape[0])
+    ]
+    return (torch.cat([projected for projected, _ in per_view]),
+            torch.cat([valid for _, valid in per_view]))
+
+
+# Renderers ----------------------------------------------------------------------------------
+
+
+def render_dense(
+    scene: SilhouetteScene, origins: Tensor, directions: Tensor, schedule: StepSchedule,
+    config: AutolabelConfig, generator: torch.Generator,
+) -> SceneRender:
+    """NeuS over ``render.near .. render.far`` (paper); the residual is evaluated within
+    ``render.residual_margin`` of the cuboids (None: everywhere)."""
+    render = config.render
+    return scene.render(
+        origins, directions, near=render.near, far=render.far,
+        coarse_samples=render.coarse_samples, fine_samples=render.fine_samples,
+        std=schedule.std, temperature=schedule.temperature,
+        use_residual=schedule.residual_on, eikonal=schedule.residual_on,
+        cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
+        residual_margin=render.residual_margin, perturb=render.perturb, generator=generator,
+    )
+
+
+def box_margin(std: float, fast: FastConfig) -> float:
+    """Growth (metres) of the boxes for the in-box renderer's slab test:
+    ``max(margin_min, margin_std_factor * std)``."""
+    return max(fast.margin_min, fast.margin_std_factor * std)
+
+
+def render_in_boxes(
+    scene: SilhouetteScene, origins: Tensor, directions: Tensor, schedule: StepSchedule,
+    config: AutolabelConfig, generator: torch.Generator,
+) -> SceneRender:
+    """NeuS on the part of each ray within :func:`box_margin` of a box (fast). The residual is
+    evaluated within ``render.residual_margin`` of the cuboids when that is set, else within
+    the same box margin (no sample lies farther from every box)."""
+    render, fast = config.render, fast_settings(config)
+    margin = box_margin(schedule.std, fast)
+    residual_margin = margin if render.residual_margin is None else render.residual_margin
+    return scene.render_in_boxes(
+        origins, directions, margin=margin, near=render.near, far=render.far,
+        coarse_samples=render.coarse_samples, fine_samples=render.fine_samples,
+        std=schedule.std, temperature=schedule.temperature,
+        use_residual=schedule.residual_on, eikonal=schedule.residual_on,
+        cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
+        residual_margin=residual_margin, reachable_only=fast.reachable_only,
+        perturb=render.perturb, generator=generator,
+    )
+
+
+Renderer = Callable[
+    [SilhouetteScene, Tensor, Tensor, StepSchedule, AutolabelConfig, torch.Generator], SceneRender
+]
+RENDERERS: dict[str, Renderer] = {"dense": render_dense, "in_boxes": render_in_boxes}
+
+
+# Stopping rules -----------------------------------------------------------------------------
+
+
+def moving_fraction(
+    before: tuple[torch.Tensor, torch.Tensor],
+    after: tuple[torch.Tensor, torch.Tensor],
+    translation: float,
+    rotation: float,
+) -> float:
+    """Fraction of the boxes whose centre moved more than ``translation`` metres or whose yaw
+    turned more than ``rotation`` radians (wrapped) between two ``(centre, yaw)`` snapshots.
+
+    Example:
+        >>> moving_fraction((torch.zeros(2, 3), torch.zeros(2)),
+        ...                 (torch.tensor([[0.0, 0.0, 0.5], [0.0, 0.0, 0.0]]), torch.zeros(2)),
+        ...                 0.1, 0.1)
+        0.5
+    """
+    moved = (after[0] - before[0]).norm(dim=-1) > translation
+    turn = torch.remainder(after[1] - before[1] + torch.pi, 2 * torch.pi) - torch.pi
+    moving = moved | (turn.abs() > rotation)
+    return float(moving.double().mean()) if moving.numel() else 0.0
+
+
+class NeverStop:
+    """Run every step (paper)."""
+
+    def __init__(self, config: AutolabelConfig) -> None:
+        del config
+
+    def __call__(self, step: int, scene: SilhouetteScene) -> bool:
+        return False
+
+
+class SettledBoxes:
+    """Stop (after ``min_steps``) once at most ``stop_moving_fraction`` of the boxes moved more
+    than ``stop_translation`` / ``stop_rotation`` over the last ``stop_window`` steps (fast).
+    Called after each update; holds the last snapshot."""
+
+    def __init__(self, config: AutolabelConfig) -> None:
+        self.fast = fast_settings(config)
+        self.previous: tuple[Tensor, Tensor] | None = None
+
+    def __call__(self, step: int, scene: SilhouetteScene) -> bool:
+        fast = self.fast
+        if step % fast.stop_window != 0:
+            return False
+        with torch.no_grad():
+            snapshot = (scene.boxes.decode_centre().clone(), scene.boxes.decode()[2].clone())
+        stopping = False
+        if self.previous is not None and step >= fast.min_steps:
+            still_moving = moving_fraction(
+                self.previous, snapshot, fast.stop_translation, fast.stop_rotation
+            )
+            stopping = still_moving <= fast.stop_moving_fraction
+        self.previous = snapshot
+        return stopping
+
+
+STOPPING_RULES: dict[str, Callable[[AutolabelConfig], Callable[[int, SilhouetteScene], bool]]] = {
+    "never": NeverStop,
+    "settled": SettledBoxes,
+}

@@ -1,0 +1,285 @@
+"""The one optimisation loop of a target's boxes (paper Sec. 3.1), for every preset.
+
+:func:`optimise_target` runs Adam on the boxes (and, after the warm-up, the residual distance
+field) against the multi-view projection loss and the silhouette loss. Its parts (where boxes
+start, how boxes appear in each view, which renderer, how often the matching is redone, when to
+stop) are named components picked by the configuration (:mod:`vsrd.autolabel.components`);
+``paper``, ``fast`` and ``quick`` are presets of this one loop. The loss terms are assembled in
+one place, :func:`loss_terms` and :func:`total_loss`.
+
+Reads only the :class:`~vsrd.autolabel.views.TargetViews` (masks, poses, intrinsics), never 3D
+ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from jaxtyping import Float, Int
+from torch import Tensor
+
+from vsrd.autolabel.components import (
+    INITIALISERS,
+    MOTION_MODELS,
+    RENDERERS,
+    STOPPING_RULES,
+    BoxStart,
+    LoopComponents,
+    StepSchedule,
+    components_for,
+    project_view_boxes,
+)
+from vsrd.autolabel.config import AutolabelConfig
+from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
+from vsrd.autolabel.losses import projection_loss, silhouette_loss
+from vsrd.autolabel.matching import match_instances
+from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
+from vsrd.autolabel.scene import SceneRender, SilhouetteScene
+from vsrd.autolabel.views import TargetViews
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class OptimisedBoxes:
+    """Result of one target's optimisation, boxes in the target's aligned frame.
+
+    Attributes:
+        instance_ids: the instance each box is matched to by the matching after the last update
+            (both presets), per box.
+        centre: (N, 3) metres; size: (N, 3) (l, h, w) metres; yaw: (N,) radians.
+        loss_history: ``{"step", "total", "projection", "silhouette", "eikonal"}`` every
+            ``log_every`` steps, at the last step and at the step the loop stopped.
+        steps: steps run; seconds: wall time of the initialisation and the loop.
+        nonfinite_steps: steps whose gradients held NaN or inf; their update was skipped (the
+            parameters stay finite), as mixed-precision loss scalers do.
+        scene_state: the optimised scene's ``state_dict`` on the CPU (boxes and residual
+            field), saved beside the target record for reports.
+    """
+
+    instance_ids: tuple[int, ...]
+    centre: np.ndarray
+    size: np.ndarray
+    yaw: np.ndarray
+    loss_history: list[dict[str, float]] = field(default_factory=list)
+    steps: int = 0
+    seconds: float = 0.0
+    nonfinite_steps: int = 0
+    scene_state: dict[str, Tensor] | None = None
+
+
+def cosine_anneal(start: float, end: float, progress: float) -> float:
+    """``end + (start - end) (1 + cos(pi t)) / 2`` for progress ``t`` in [0, 1]."""
+    return end + (start - end) * 0.5 * (1.0 + math.cos(math.pi * min(max(progress, 0.0), 1.0)))
+
+
+def step_schedule(step: int, config: AutolabelConfig) -> StepSchedule:
+    """NeuS std and union temperature cosine-annealed over the steps, the cos-anneal ratio
+    rising linearly, the residual field on after the warm-up."""
+    optim, render = config.optim, config.render
+    progress = step / max(optim.steps - 1, 1)
+    return StepSchedule(
+        step=step, progress=progress,
+        std=cosine_anneal(render.std_start, render.std_end, progress),
+        temperature=cosine_anneal(render.temperature_start, render.temperature_end, progress),
+        cos_anneal_ratio=progress if render.cos_anneal else 1.0,
+        residual_on=config.losses.use_residual and step >= optim.warmup_steps,
+    )
+
+
+def build_scene(start: BoxStart, config: AutolabelConfig) -> SilhouetteScene:
+    """Boxes at ``start`` (and the residual field when enabled), on the CPU."""
+    centre, size, yaw = (value.detach().float().cpu() for value in start)
+    boxes = BoxParameters(centre.shape[0], config.boxes.location_range,
+                          config.boxes.half_size_range, centre, size, yaw)
+    residual = None
+    if config.losses.use_residual and config.losses.use_silhouette:
+        r = config.residual
+        residual = ResidualDistanceField(
+            centre.shape[0], embedding_dim=r.embedding_dim, hidden_dim=r.hidden_dim,
+            hidden_layers=r.hidden_layers, field_hidden_dim=r.field_hidden_dim,
+            field_hidden_layers=r.field_hidden_layers, octaves=r.octaves,
+            distance_scale=r.distance_scale, output_offset=r.output_offset,
+            distinct_embeddings=r.distinct_embeddings,
+        )
+    return SilhouetteScene(boxes, residual)
+
+
+def build_optimizer(
+    scene: SilhouetteScene, config: AutolabelConfig
+) -> tuple[torch.optim.Adam, torch.optim.lr_scheduler.ExponentialLR]:
+    """Adam with three groups (boxes, embeddings, hypernetwork), each decaying exponentially to
+    ``final_lr_factor`` of its rate over the steps."""
+    optim = config.optim
+    groups = [{"params": list(scene.boxes.parameters()), "lr": optim.box_lr}]
+    if scene.residual is not None:
+        groups.append({"params": [scene.residual.embeddings], "lr": optim.embedding_lr})
+        groups.append({"params": list(scene.residual.hypernetwork.parameters()),
+                       "lr": optim.hypernetwork_lr})
+    optimizer = torch.optim.Adam(groups)
+    gamma = optim.final_lr_factor ** (1.0 / max(optim.steps, 1))
+    return optimizer, torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
+
+
+def ray_sampler(views: TargetViews, config: AutolabelConfig) -> RaySampler | None:
+    """The mask-guided ray sampler of a target's views, or None without the silhouette loss."""
+    if not config.losses.use_silhouette:
+        return None
+    return RaySampler(
+        views.instance_sdfs, config.rays.soft_mask_temperature,
+        hard_targets=config.rays.silhouette_targets == "hard",
+    )
+
+
+def finite_gradients(module: torch.nn.Module) -> bool:
+    """Whether every gradient of the module's parameters is finite."""
+    return all(
+        bool(torch.isfinite(p.grad).all()) for p in module.parameters() if p.grad is not None
+    )
+
+
+def scene_state_on_cpu(scene: SilhouetteScene) -> dict[str, Tensor]:
+    """Detached CPU copy of a scene's ``state_dict``."""
+    return {name: value.detach().cpu().clone() for name, value in scene.state_dict().items()}
+
+
+def loss_terms(
+    projected: Float[Tensor, "V N 4"],
+    views: TargetViews,
+    instance_of_box: Int[Tensor, " N"],
+    rendered: SceneRender | None,
+    batch: RayBatch | None,
+    schedule: StepSchedule,
+    config: AutolabelConfig,
+) -> dict[str, Float[Tensor, ""]]:
+    """The loss terms of one step, unweighted: ``projection`` (all views where the matched
+    instance is visible), ``silhouette`` (BCE of the rendered rays, when rendered) and
+    ``eikonal`` (when the residual field is on). Absent terms are 0."""
+    losses = config.losses
+    zero = projected.new_zeros(())
+    terms = {
+        "projection": projection_loss(
+            projected, views.mask_boxes[:, instance_of_box], views.mask_visible[:, instance_of_box],
+            huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
+        ),
+        "silhouette": zero,
+        "eikonal": zero,
+    }
+    if rendered is not None:
+        terms["silhouette"] = silhouette_loss(rendered.labels, batch.targets[:, instance_of_box])
+        if schedule.residual_on:
+            terms["eikonal"] = rendered.eikonal
+    return terms
+
+
+def total_loss(
+    terms: dict[str, Tensor], config: AutolabelConfig, schedule: StepSchedule, rendered: bool
+) -> Float[Tensor, ""]:
+    """``lambda_proj L_proj + lambda_slh L_slh + lambda_reg L_eik`` (terms that ran only)."""
+    losses = config.losses
+    total = losses.projection_weight * terms["projection"]
+    if rendered:
+        total = total + losses.silhouette_weight * terms["silhouette"]
+        if schedule.residual_on:
+            total = total + losses.eikonal_weight * terms["eikonal"]
+    return total
+
+
+def optimise_target(
+    views: TargetViews,
+    config: AutolabelConfig,
+    device: torch.device | str = "cpu",
+    on_log: Callable[[dict[str, float]], None] | None = None,
+    components: LoopComponents | None = None,
+) -> OptimisedBoxes:
+    """Fit one box per target instance to the views' masks.
+
+    Per step: the boxes in every view (motion component); their projections; the Hungarian
+    matching on ``-DIoU`` in the target view (view 0) every ``rematch_every`` steps; with
+    ``use_silhouette``, ``rays_per_step`` mask-guided rays rendered by the renderer component;
+    the loss terms; an Adam update (skipped when a gradient is non-finite); the stopping rule.
+    After the last update the matching is recomputed once more, so the returned instance ids
+    belong to the returned boxes.
+
+    Args:
+        views: from :func:`~vsrd.autolabel.views.load_views` with the target first; needs
+            ``instance_sdfs`` when the silhouette loss is on.
+        components: the loop's parts; default :func:`components_for` of ``config``.
+        on_log: called with each loss-history record (e.g. to update a progress bar).
+    """
+    if config.losses.use_silhouette and views.instance_sdfs is None:
+        raise ValueError("the silhouette loss needs views loaded with with_sdfs=True")
+    parts = components if components is not None else components_for(config)
+    boxes_per_view, render = MOTION_MODELS[parts.motion], RENDERERS[parts.renderer]
+    should_stop = STOPPING_RULES[parts.stopping](config)
+    optim = config.optim
+    started = time.perf_counter()
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(optim.seed)
+        # The initialisation is a few small CPU problems; the loop runs on ``device``.
+        start = INITIALISERS[parts.initialiser](views.to("cpu"), config)
+        scene = build_scene(start, config).to(device)
+    views = views.to(device)
+    optimizer, scheduler = build_optimizer(scene, config)
+    generator = torch.Generator(device=device).manual_seed(optim.seed)
+    sampler = ray_sampler(views, config)
+    view_to_aligned = torch.linalg.inv(views.aligned_to_view)
+    history: list[dict[str, float]] = []
+    instance_of_box = torch.arange(len(views.instance_ids), device=device)
+    nonfinite_steps, step = 0, -1
+    for step in range(optim.steps):
+        schedule = step_schedule(step, config)
+        projected, _ = project_view_boxes(boxes_per_view(scene, views), views,
+                                          optim.projection_near)
+        if step % parts.rematch_every == 0:
+            instance_of_box = match_instances(projected[0], views.mask_boxes[0])
+        rendered = batch = None
+        if sampler is not None:
+            batch = sampler.sample(config.rays.rays_per_step, generator)
+            origins, directions = rays_in_frame(
+                view_to_aligned, views.intrinsics, batch.views, batch.pixels
+            )
+            rendered = render(scene, origins, directions, schedule, config, generator)
+        terms = loss_terms(projected, views, instance_of_box, rendered, batch, schedule, config)
+        total = total_loss(terms, config, schedule, rendered is not None)
+        optimizer.zero_grad(set_to_none=True)
+        total.backward()
+        if finite_gradients(scene):
+            optimizer.step()
+        else:
+            nonfinite_steps += 1
+        scheduler.step()
+        stopping = should_stop(step, scene)
+        if step % optim.log_every == 0 or step == optim.steps - 1 or stopping:
+            record = {"step": step, "total": float(total.detach()),
+                      **{name: float(value.detach()) for name, value in terms.items()}}
+            history.append(record)
+            if on_log is not None:
+                on_log(record)
+        if stopping:
+            break
+    if nonfinite_steps:
+        log.warning("%d of %d steps had non-finite gradients and were skipped",
+                    nonfinite_steps, step + 1)
+    with torch.no_grad():
+        projected, _ = project_view_boxes(boxes_per_view(scene, views), views,
+                                          optim.projection_near)
+        instance_of_box = match_instances(projected[0], views.mask_boxes[0])
+        centre, size, yaw = scene.boxes.decode()
+    return OptimisedBoxes(
+        instance_ids=tuple(views.instance_ids[int(i)] for i in instance_of_box.cpu()),
+        centre=centre.cpu().double().numpy(),
+        size=size.cpu().double().numpy(),
+        yaw=yaw.cpu().double().numpy(),
+        loss_history=history,
+        steps=step + 1,
+        seconds=time.perf_counter() - started,
+        nonfinite_steps=nonfinite_steps,
+        scene_state=scene_state_on_cpu(scene),
+    )
