@@ -34,13 +34,12 @@ import numpy as np
 import torch
 
 from vsrd.autolabel.config import AutolabelConfig, fast_preset, paper_preset
-from vsrd.autolabel.fast import optimise_target_fast
-from vsrd.autolabel.optimize import load_views, optimise_target, score_boxes
-from vsrd.autolabel.run import group_labels, label_path, plan_targets, target_record, target_record_path
+from vsrd.autolabel.outputs import label_path, target_record_path, write_target
+from vsrd.autolabel.run import optimise_and_score, plan_targets
 from vsrd.autolabel.targets import Target, spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
-from vsrd.data.kitti_labels import read_kitti_labels, write_kitti_labels, write_text_atomic
+from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
 from vsrd.evaluation import evaluate_frames
 
@@ -52,25 +51,18 @@ DATA = {
 """The bench sequences: the default synthetic scene, exact and with pose + mask noise."""
 
 
+OLD_SOURCE_RULE = {"source_min_mask_area": 128, "source_min_box_side": 16.0}
+"""The source-view rule before the released code's: every view filtered with the target limits."""
+
+
 def label_one(sequence, target: Target, out: Path, config: AutolabelConfig) -> dict:
-    """Label one target with either loop (as ``run.label_target``); the record's ``wall`` is
-    the whole time: loading, optimisation, scoring and writing."""
+    """Label one target as ``run.label_target`` does; the record's ``wall`` is the whole time:
+    loading, optimisation, scoring and writing."""
     started = time.perf_counter()
-    views = load_views(sequence, target, target.view_frames, config.targets,
-                       with_sdfs=config.losses.use_silhouette)
-    optimise = optimise_target if config.fast is None else optimise_target_fast
-    boxes = optimise(views, config)
-    del views
-    group_views = load_views(sequence, target, target.group_frames, config.targets, with_sdfs=False)
-    confidence = score_boxes(boxes, group_views, config.optim.projection_near)
-    for frame, objects in group_labels(boxes, confidence, group_views,
-                                       config.optim.projection_near).items():
-        write_kitti_labels(label_path(out, sequence.name, frame), objects)
-    record = target_record(target, boxes, confidence, group_views, config)
-    record["wall"] = time.perf_counter() - started
-    write_text_atomic(target_record_path(out, sequence.name, target.target_frame),
-                      json.dumps(record, indent=1))
-    return record
+    result = optimise_and_score(sequence, target, config)
+    result.record["wall"] = time.perf_counter() - started
+    write_target(out, target, result.boxes, result.labels, result.record)
+    return result.record
 
 
 def evaluate(sequence, ground_truth, true_poses, out: Path, frames: list[int]) -> dict:
@@ -117,7 +109,10 @@ def main() -> None:
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-speed"))
     parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
     parser.add_argument("--fast-targets", type=int, default=None, help="default: all")
-    parser.add_argument("--paper-targets", type=int, default=1)
+    parser.add_argument("--paper-targets", type=int, default=1, help="0: no paper row")
+    parser.add_argument("--source-rules", nargs="+", default=["new"], choices=["new", "old"],
+                        help="fast rows with the released source-view rule (new: 1 px) and/or "
+                             "the old one (every view filtered with the 128 px / 16 px limits)")
     parser.add_argument("--paper-steps", type=int, default=30)
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--no-reference", action="store_true",
@@ -143,11 +138,15 @@ def main() -> None:
         pick = lambda count: [targets[i] for i in spread_evenly(  # noqa: E731
             list(range(len(targets))), min(count, len(targets)))]
         fast_targets = pick(args.fast_targets or len(targets))
-        paper_targets = pick(args.paper_targets)
+        paper_targets = pick(args.paper_targets) if args.paper_targets else []
         print(f"{data}: {len(targets)} targets; fast on {len(fast_targets)}, paper "
               f"({args.paper_steps} steps) on {[t.target_frame for t in paper_targets]}")
         entry = {}
-        runs = [("paper", paper_config, paper_targets), ("fast", fast_config, fast_targets)]
+        runs = [("paper", paper_config, paper_targets)] if paper_targets else []
+        for rule in args.source_rules:
+            config = fast_config if rule == "new" else dataclasses.replace(
+                fast_config, targets=dataclasses.replace(fast_config.targets, **OLD_SOURCE_RULE))
+            runs.append(("fast" if rule == "new" else "fast-old-source-rule", config, fast_targets))
         if not args.no_reference:
             runs.append(("paper-projection", reference_config, fast_targets))
         for name, config, chosen in runs:
@@ -155,16 +154,18 @@ def main() -> None:
             result = run_preset(name, sequence, chosen, out, config)
             frames = sorted(f for t in chosen for f in t.group_frames)
             result["ap"] = evaluate(sequence, ground_truth, true_poses, out, frames)
-            if name != "paper" and len(chosen) > len(paper_targets):
+            if name != "paper" and paper_targets and len(chosen) > len(paper_targets):
                 paper_frames = sorted(f for t in paper_targets for f in t.group_frames)
                 result["ap_on_paper_frames"] = evaluate(sequence, ground_truth, true_poses, out,
                                                         paper_frames)
             entry[name] = result
-        paper = entry["paper"]
-        paper["seconds_per_target_at_3000"] = (
-            paper["loading_per_target"] + paper["seconds_per_step"] * 3000)
-        entry["ratio_per_target"] = paper["seconds_per_target_at_3000"] / entry["fast"]["seconds_per_target"]
-        entry["ratio_per_step"] = paper["seconds_per_step"] / entry["fast"]["seconds_per_step"]
+        if "paper" in entry and "fast" in entry:
+            paper = entry["paper"]
+            paper["seconds_per_target_at_3000"] = (
+                paper["loading_per_target"] + paper["seconds_per_step"] * 3000)
+            entry["ratio_per_target"] = (paper["seconds_per_target_at_3000"]
+                                         / entry["fast"]["seconds_per_target"])
+            entry["ratio_per_step"] = paper["seconds_per_step"] / entry["fast"]["seconds_per_step"]
         report["data"][data] = entry
     (args.work / "report.json").write_text(json.dumps(report, indent=1))
     print_report(report, args.paper_steps)
@@ -177,7 +178,7 @@ def print_report(report: dict, paper_steps: int) -> None:
           "static BEV@0.5 E/H | static 3D@0.5 E/H | all BEV@0.5 E/H | all 3D@0.5 E/H |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for data, entry in report["data"].items():
-        for name in ("paper", "fast", "paper-projection"):
+        for name in ("paper", "fast", "fast-old-source-rule", "paper-projection"):
             if name not in entry:
                 continue
             r = entry[name]
@@ -192,8 +193,9 @@ def print_report(report: dict, paper_steps: int) -> None:
                       f"{r['steps_per_target']:.0f} | {r['seconds_per_step']:.3f} | {seconds} | "
                       f"{cell(ap['static']['bev'])} | {cell(ap['static']['3d'])} | "
                       f"{cell(ap['all']['bev'])} | {cell(ap['all']['3d'])} |")
-        print(f"| {data} | paper / fast | | | {entry['ratio_per_step']:.1f}x | "
-              f"{entry['ratio_per_target']:.0f}x | | | | |")
+        if "ratio_per_step" in entry:
+            print(f"| {data} | paper / fast | | | {entry['ratio_per_step']:.1f}x | "
+                  f"{entry['ratio_per_target']:.0f}x | | | | |")
 
 
 if __name__ == "__main__":

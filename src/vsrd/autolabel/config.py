@@ -1,12 +1,13 @@
 """Configuration of multi-view 3D auto-labeling: frozen dataclasses and the named presets.
 
 Every tunable constant of the labeling pipeline lives here; modules receive these objects (or
-plain values taken from them) as explicit arguments. Three presets:
+plain values taken from them) as explicit arguments. Three presets of the one loop
+(:func:`vsrd.autolabel.loop.optimise_target`; its parts are picked by
+:func:`vsrd.autolabel.components.components_for`):
 
 ``fast`` (the default)
     The paper's target rules, losses, box parameterisation, learning rates and annealing ends on
-    a short, bounded optimisation (:mod:`vsrd.autolabel.fast`; measured in
-    ``bench/autolabel_speed.md``).
+    a short, bounded optimisation (measured in ``bench/autolabel_speed.md``).
 
 ``paper``
     The released code's values (DESIGN.md, "Auto-labeling: the faithful preset"), unchanged.
@@ -221,13 +222,15 @@ class InitialisationConfig:
 
 @dataclass(frozen=True)
 class FastConfig:
-    """What the fast loop (:func:`vsrd.autolabel.fast.optimise_target_fast`) adds."""
+    """The fast parts of the loop (:mod:`vsrd.autolabel.components`: ``mask_start``,
+    ``in_boxes``, ``settled``, re-matching every ``rematch_every`` steps)."""
 
     initialisation: InitialisationConfig = field(default_factory=InitialisationConfig)
     """Box initialisation from the masks (priors, yaw search)."""
     margin_std_factor: float = 3.0
     """Boxes are grown by ``max(margin_min, margin_std_factor * std)`` metres before the ray-box
-    slab test that bounds the samples; the residual (if on) is evaluated within that distance."""
+    slab test that bounds the samples; the residual (if on) is evaluated within that distance
+    of the cuboids, or within ``RenderConfig.residual_margin`` where that is set."""
     margin_min: float = 0.5
     """Smallest growth of the boxes for the slab test (metres)."""
     reachable_only: bool = True
@@ -261,8 +264,8 @@ class AutolabelConfig:
     losses: LossConfig = field(default_factory=LossConfig)
     optim: OptimConfig = field(default_factory=OptimConfig)
     fast: FastConfig | None = None
-    """None: the paper's loop (:func:`vsrd.autolabel.optimize.optimise_target`); else the fast
-    loop with these settings (:func:`vsrd.autolabel.fast.optimise_target_fast`)."""
+    """None: the loop with the paper's parts; else its fast parts with these settings
+    (:func:`vsrd.autolabel.components.components_for`)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-able values."""
