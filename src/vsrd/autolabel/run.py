@@ -12,6 +12,11 @@ Outputs under ``out``:
   frame of the target's group, boxes carried there by the poses (static world assumption), 2D
   box = the projected box clipped to the image; boxes that project outside a frame are left out.
 
+Route of one target (:func:`optimise_and_score`, then :func:`~vsrd.autolabel.outputs.write_target`):
+:mod:`~vsrd.autolabel.views` (masks refined once per frame) -> :mod:`~vsrd.autolabel.loop` ->
+:mod:`~vsrd.autolabel.scoring` (one projection into the group: confidence) ->
+:mod:`~vsrd.autolabel.outputs` (labels, record).
+
 Reads only the :class:`~vsrd.data.sequence.Sequence` (masks, poses, intrinsics), never 3D ground
 truth.
 """
@@ -28,7 +33,7 @@ import numpy as np
 
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.loop import OptimisedBoxes, optimise_target
-from vsrd.autolabel.outputs import (
+from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from run)
     group_labels,
     label_path,
     scene_state_path,
@@ -41,10 +46,6 @@ from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_
 from vsrd.autolabel.views import RefinedMasks, load_views
 from vsrd.data.kitti_labels import KittiObject, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
-
-__all__ = [  # the output paths live in outputs; run keeps them importable
-    "label_path", "scene_state_path", "target_record_path", "group_labels", "target_record",
-]
 
 log = logging.getLogger(__name__)
 
