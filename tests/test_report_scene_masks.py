@@ -67,3 +67,45 @@ def test_unknown_renderer_name_is_refused():
     with pytest.raises(ValueError, match="unknown mask renderer"):
         mask_renderer_for("raytrace")
     assert mask_renderer_for("scene") is record_scene_renderer
+
+
+def _saved_residual(tmp_path: Path, record: TargetRecord) -> TargetRecord:
+    """The record moved to ``tmp_path`` with a saved scene state holding a residual field."""
+    import dataclasses
+
+    from vsrd.autolabel.fields import ResidualDistanceField
+
+    residual_config = {"embedding_dim": 8, "hidden_dim": 8, "hidden_layers": 1,
+                       "field_hidden_dim": 8, "field_hidden_layers": 1, "octaves": 2,
+                       "distance_scale": 10.0, "output_offset": -1.0, "distinct_embeddings": True}
+    torch.manual_seed(0)
+    field = ResidualDistanceField(len(record.boxes), **residual_config)
+    state = {f"residual.{key}": value for key, value in field.state_dict().items()}
+    torch.save(state, tmp_path / "t.pt")
+    return dataclasses.replace(record, path=tmp_path / "t.json",
+                               config={**record.config, "residual": residual_config})
+
+
+def test_saved_residual_field_carves_the_rendered_shapes(tmp_path):
+    plain = _record()
+    carved = _saved_residual(tmp_path, plain)
+    origins, directions, grid = pixel_rays(
+        torch.tensor(INTRINSICS), torch.tensor(camera_to_aligned(plain.aligned_to_camera)), (WIDTH, HEIGHT), 1
+    )
+    plain_render, _ = record_scene_renderer(plain, FAST)  # no .pt beside t.json: cuboids alone
+    carved_render, ids = record_scene_renderer(carved, FAST)
+    assert ids == [26001, 26002]
+    plain_labels = render_label_map(plain_render, origins, directions, grid, 200).numpy()
+    carved_labels = render_label_map(carved_render, origins, directions, grid, 200).numpy()
+    # The residual is positive (it only removes volume): every instance covers less, none more.
+    assert (carved_labels.sum(axis=(0, 1)) < plain_labels.sum(axis=(0, 1)) - 1.0).all()
+    assert render_settings(carved, FAST, use_residual=True)["use_residual"] is True
+
+
+def test_corrupt_saved_scene_state_names_the_file(tmp_path):
+    from vsrd.data.sequence import DataError
+
+    record = _saved_residual(tmp_path, _record())
+    (tmp_path / "t.pt").write_bytes(b"not a torch file")
+    with pytest.raises(DataError, match="t.pt"):
+        record_scene_renderer(record, FAST)

@@ -179,7 +179,7 @@ def record_box_renderer(record: TargetRecord) -> tuple[RenderLabels, list[int]]:
 
 MASK_RENDERER_NAMES = {
     "cuboids": "exact silhouettes of the record's cuboids",
-    "scene": "SilhouetteScene (NeuS) on the record's cuboids, no residual field",
+    "scene": "SilhouetteScene (NeuS) on the record's cuboids, carved by its saved residual field if any",
 }
 
 
