@@ -304,13 +304,27 @@ def test_render_rejects_too_few_coarse_samples():
 
 
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_render_on_cuda_with_a_cuda_generator_matches_cpu_shapes():
-    scene = _scene([[0.5, 0.3, 8.0]], [[4.0, 1.5, 1.8]], [0.5], ResidualDistanceField(1).double()).cuda()
-    origins, directions, _ = _pixel_rays()
-    render = scene.render(
-        origins.cuda(), directions.cuda(), std=0.05, use_residual=True, eikonal=True,
-        generator=torch.Generator(device="cuda").manual_seed(0), residual_margin=2.0, **RENDER,
-    )
-    (render.labels.sum() + render.eikonal).backward()
-    assert render.labels.shape == (WIDTH * HEIGHT, 1) and render.labels.is_cuda
-    assert torch.isfinite(scene.boxes.location.grad).all()
+def test_render_on_cuda_matches_the_cpu_render():
+    """Same scene, same rays, no jitter (perturb=False, so no random draw differs between the
+    devices): labels, eikonal and gradients agree with the CPU's in float64."""
+    results = []
+    for device in ("cpu", "cuda"):
+        torch.manual_seed(0)
+        scene = _scene([[0.5, 0.3, 8.0]], [[4.0, 1.5, 1.8]], [0.5],
+                       ResidualDistanceField(1).double()).to(device)
+        origins, directions, _ = _pixel_rays()
+        render = scene.render(
+            origins.to(device), directions.to(device), std=0.05, use_residual=True, eikonal=True,
+            perturb=False, generator=torch.Generator(device=device).manual_seed(0),
+            residual_margin=2.0, **RENDER,
+        )
+        (render.labels.sum() + render.eikonal).backward()
+        assert render.labels.device.type == device
+        results.append((render.labels.detach().cpu(), render.eikonal.detach().cpu(),
+                        scene.boxes.location.grad.detach().cpu()))
+    (cpu_labels, cpu_eikonal, cpu_grad), (cuda_labels, cuda_eikonal, cuda_grad) = results
+    assert cuda_labels.shape == (WIDTH * HEIGHT, 1)
+    assert float(cpu_labels.sum()) > 1.0  # the box is in view: the comparison is not of zeros
+    torch.testing.assert_close(cuda_labels, cpu_labels, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cuda_eikonal, cpu_eikonal, atol=1e-6, rtol=1e-5)
+    torch.testing.assert_close(cuda_grad, cpu_grad, atol=1e-5, rtol=1e-4)
