@@ -10,7 +10,7 @@ import pytest
 from vsrd.cli import main
 from vsrd.data.kitti_labels import KittiObject, LabelFormatError, write_kitti_labels
 from vsrd.data.sequence import DataError
-from vsrd.evaluation import evaluate_directories
+from vsrd.evaluation import EvaluationConfig, evaluate_directories
 
 SEQUENCE = "2013_05_28_drive_0000_sync"
 
@@ -44,7 +44,7 @@ def test_cli_prints_a_table_and_writes_json_of_the_documented_shape(folders, tmp
     printed = capsys.readouterr().out
     assert "3d@0.7" in printed and "Easy" in printed and "Moderate" in printed
     data = json.loads(out.read_text())
-    assert set(data) == {"Car", "frames", "gt", "predictions"}
+    assert set(data) == {"Car", "frames", "gt", "predictions", "warnings"}
     assert (data["frames"], data["gt"], data["predictions"]) == (2, 3, 1)
     for recall_set in ("AP40", "AP11"):
         assert set(data["Car"][recall_set]) == {"3d", "bev", "2d"}
@@ -52,20 +52,38 @@ def test_cli_prints_a_table_and_writes_json_of_the_documented_shape(folders, tmp
             assert set(by_overlap) == {"0.7", "0.5", "0.3"}
             for by_difficulty in by_overlap.values():
                 assert set(by_difficulty) == {"easy", "moderate", "hard"}
-    # 1 TP of 3 GT (frame 13 has no prediction file: its car is a miss). Steps k need
-    # ceil(3k/40) TPs: k 0..13 reachable with precision 1, the rest 0. AP40 = 13 / 40 = 32.5 %;
-    # AP11 steps 0, 4, 8, 12 reachable: 4 / 11 = 36.36 %.
+    # 1 TP of 3 GT (frame 13 has no prediction file: its car is a miss). The devkit's walk
+    # takes the one TP score as the threshold of slot 0 (precision 1), every later slot has
+    # precision 0: AP40 (slots 1..40) = 0, AP11 (slots 0, 4, .., 40) = 1 / 11. With 3 < 40
+    # counted boxes the table and the JSON warn, naming the uncapped option.
+    assert data["Car"]["AP40"]["3d"]["0.7"]["easy"] == 0.0
+    assert data["Car"]["AP11"]["bev"]["0.5"]["hard"] == pytest.approx(100 / 11)
+    assert len(data["warnings"]) == 3 and "only 3 counted" in data["warnings"][0]
+    assert "WARNING" in printed and "--recall-thresholds uncapped" in printed
+
+
+def test_uncapped_option_gives_the_small_set_variant_without_warning(folders, tmp_path, capsys):
+    gt, pred = folders
+    out = tmp_path / "ap.json"
+    main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out),
+          "--recall-thresholds", "uncapped"])
+    assert "WARNING" not in capsys.readouterr().out
+    data = json.loads(out.read_text())
+    # Steps k need ceil(3k/40) TPs: k 0..13 reachable with precision 1, the rest 0.
+    # AP40 = 13 / 40 = 32.5 %; AP11 steps 0, 4, 8, 12 reachable: 4 / 11 = 36.36 %.
     assert data["Car"]["AP40"]["3d"]["0.7"]["easy"] == pytest.approx(32.5)
     assert data["Car"]["AP11"]["bev"]["0.5"]["hard"] == pytest.approx(400 / 11)
+    assert data["warnings"] == []
 
 
 def test_objects_subsets_read_moving_json(folders):
     gt, pred = folders
-    static = evaluate_directories(gt, pred, objects="static")
+    uncapped = EvaluationConfig(recall_thresholds="uncapped")
+    static = evaluate_directories(gt, pred, objects="static", config=uncapped)
     # Static: cars 0 and 2 count, car 0 found: ceil(2k/40) <= 1 for k <= 20 -> AP40 50 %.
     assert static["gt"] == 2
     assert static["Car"]["AP40"]["3d"]["0.7"]["easy"] == pytest.approx(50.0)
-    moving = evaluate_directories(gt, pred, objects="moving")
+    moving = evaluate_directories(gt, pred, objects="moving", config=uncapped)
     # Moving: only car 1, missed; the detection of car 0 is consumed, not a FP.
     assert moving["gt"] == 1
     assert moving["Car"]["AP40"]["3d"]["0.7"]["easy"] == 0.0

@@ -41,13 +41,21 @@ def ap(result, recall_set="AP40", metric="3d", overlap="0.7", difficulty="easy")
     return result.ap[recall_set][metric][overlap][difficulty]
 
 
+def evaluate_uncapped(gt, pred, **kwargs):
+    """``evaluate_frames`` with the uncapped recall thresholds: the hand-worked cases below pin
+    the matching rules on a handful of boxes, where the devkit's walk (the default, tested in
+    its own section and against the devkit port in test_evaluation_devkit.py) would cap AP."""
+    config = kwargs.pop("config", EvaluationConfig())
+    return evaluate_frames(gt, pred, config=replace(config, recall_thresholds="uncapped"), **kwargs)
+
+
 # --- hand-worked cases --------------------------------------------------------------------
 
 
 def test_perfect_predictions_with_many_gt_give_100():
     gt = [[car(slot) for slot in range(5)] for _ in range(10)]  # 50 GT boxes
     pred = [[car(slot, score=0.5 + 0.01 * slot) for slot in range(5)] for _ in range(10)]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     for recall_set in ("AP40", "AP11"):
         for metric, overlap in ALL_METRICS:
             for difficulty in ("easy", "moderate", "hard"):
@@ -60,7 +68,7 @@ def test_perfect_predictions_with_few_gt_are_not_capped(count):
     # The devkit's threshold walk would give at most about count / 40 here (e.g. 3 GT: 5 %).
     gt = [[car(slot)] for slot in range(count)]
     pred = [[car(slot, score=0.9)] for slot in range(count)]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     assert ap(result) == pytest.approx(100.0)
     assert ap(result, "AP11") == pytest.approx(100.0)
 
@@ -75,7 +83,7 @@ def test_hand_worked_ap_with_misses_and_a_false_positive():
     # (The devkit's walk: thresholds [0.9, 0.7] only, AP40 = (2/3) / 40 = 1.67 %.)
     gt = [[car(0), car(1), car(2), car(3)]]
     pred = [[car(0, score=0.9), car(5, score=0.8), car(1, score=0.7)]]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     for metric, overlap in ALL_METRICS:
         assert ap(result, "AP40", metric, overlap) == pytest.approx(100 * (10 + 20 / 3) / 40)
         assert ap(result, "AP11", metric, overlap) == pytest.approx(100 * 5 / 11)
@@ -87,15 +95,15 @@ def test_hand_worked_ap_with_a_top_ranked_false_positive():
     # Monotone: p_k = max over j >= k = 2/3 for every k. AP40 = AP11 = 66.667 %.
     gt = [[car(0), car(1)]]
     pred = [[car(7, score=0.9), car(0, score=0.8), car(1, score=0.7)]]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     assert ap(result) == pytest.approx(200 / 3)
     assert ap(result, "AP11") == pytest.approx(200 / 3)
 
 
 def test_only_counted_gt_without_detections_gives_zero_and_no_gt_gives_none():
-    result = evaluate_frames([[car(0)]], [[]])
+    result = evaluate_uncapped([[car(0)]], [[]])
     assert ap(result) == 0.0
-    nothing = evaluate_frames([[car(0, type="Van")]], [[car(0, score=0.9)]])
+    nothing = evaluate_uncapped([[car(0, type="Van")]], [[car(0, score=0.9)]])
     assert ap(nothing) is None
     assert "n/a" in format_table(nothing)
 
@@ -104,7 +112,7 @@ def test_overlap_must_be_strictly_above_the_threshold():
     # 2D boxes (0,0,100,100) and (0,0,100,50): IoU = 5000 / 10000 = 0.5 exactly.
     gt = [[car(0, box2d=(0.0, 0.0, 100.0, 100.0))]]
     pred = [[car(0, score=0.9, box2d=(0.0, 0.0, 100.0, 50.0))]]
-    result = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5, 0.3)))
+    result = evaluate_uncapped(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5, 0.3)))
     assert ap(result, metric="2d", overlap="0.5") == 0.0
     assert ap(result, metric="2d", overlap="0.3") == pytest.approx(100.0)
 
@@ -115,7 +123,7 @@ def test_strict_overlap_also_applies_when_counting_at_a_threshold():
     # is a FP (precision 1/2); k > 20 unreached. AP40 = 20 * 1/2 / 40 = 25 %.
     gt = [[car(0, box2d=(0.0, 0.0, 100.0, 100.0)), car(1)]]
     pred = [[car(0, score=0.9, box2d=(0.0, 0.0, 100.0, 50.0)), car(1, score=0.8)]]
-    result = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
+    result = evaluate_uncapped(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
     assert ap(result, metric="2d", overlap="0.5") == pytest.approx(25.0)
 
 
@@ -131,7 +139,7 @@ def test_counting_pass_takes_the_best_overlap_not_the_best_score():
     gt = [[car(0, box2d=(0.0, 0.0, 100.0, 100.0)), car(1, box2d=(40.0, 0.0, 140.0, 100.0)), car(5)]]
     pred = [[car(0, score=0.9, box2d=(25.0, 0.0, 125.0, 100.0)),
              car(0, score=0.8, box2d=(-10.0, 0.0, 90.0, 100.0)), car(5, score=0.7)]]
-    result = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
+    result = evaluate_uncapped(gt, pred, config=replace(EvaluationConfig(), overlaps=(0.5,)))
     assert ap(result, metric="2d", overlap="0.5") == pytest.approx(65.0)
 
 
@@ -141,7 +149,7 @@ def test_ignored_gt_consumes_its_detection_without_counting():
     # Were it a false positive, precision would be 1/2 everywhere: 50 %.
     gt = [[car(0, occlusion=2), car(1)]]
     pred = [[car(0, score=0.95), car(1, score=0.5)]]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     assert result.counted_gt == {"easy": 1, "moderate": 1, "hard": 2}
     for difficulty in ("easy", "moderate", "hard"):
         assert ap(result, difficulty=difficulty) == pytest.approx(100.0)
@@ -150,7 +158,7 @@ def test_ignored_gt_consumes_its_detection_without_counting():
 def test_unmatched_detection_counts_as_false_positive():
     # Counter-check of the test above: the same 0.95 detection far from every GT is a FP:
     # one TP (0.5), thresholds all 0.5, precision 1/2 -> 50 %.
-    result = evaluate_frames([[car(1)]], [[car(6, score=0.95), car(1, score=0.5)]])
+    result = evaluate_uncapped([[car(1)]], [[car(6, score=0.95), car(1, score=0.5)]])
     assert ap(result) == pytest.approx(50.0)
 
 
@@ -158,16 +166,16 @@ def test_truncation_and_height_set_the_difficulty():
     # Truncation 0.2: over Easy's 0.15, within Moderate's 0.3. A 30 px GT: too small for Easy
     # (40) but counted for Moderate (> 25). 25 px exactly is too small for every level (<= 25).
     gt = [[car(0, truncation=0.2), car(1, height_px=30.0), car(2, height_px=25.0)]]
-    result = evaluate_frames(gt, [[]])
+    result = evaluate_uncapped(gt, [[]])
     assert result.counted_gt == {"easy": 0, "moderate": 2, "hard": 2}
 
 
 def test_van_is_ignored_for_car_but_other_classes_are_not():
     # The detection on the Van is consumed (AP 100); on a Pedestrian it is a false positive:
     # one TP at 0.8 with one FP at 0.9 above it -> precision 1/2 -> 50 %.
-    with_van = evaluate_frames([[car(0, type="Van"), car(1)]], [[car(0, score=0.9), car(1, score=0.8)]])
+    with_van = evaluate_uncapped([[car(0, type="Van"), car(1)]], [[car(0, score=0.9), car(1, score=0.8)]])
     assert ap(with_van) == pytest.approx(100.0)
-    with_person = evaluate_frames(
+    with_person = evaluate_uncapped(
         [[car(0, type="Pedestrian"), car(1)]], [[car(0, score=0.9), car(1, score=0.8)]]
     )
     assert ap(with_person) == pytest.approx(50.0)
@@ -178,11 +186,11 @@ def test_detections_under_the_height_limit_are_ignored():
     # Easy 100 %, Moderate 1 TP at 0.5 under a FP at 0.9 -> 50 %.
     gt = [[car(0)]]
     pred = [[car(0, score=0.5), car(4, score=0.9, height_px=30.0)]]
-    result = evaluate_frames(gt, pred)
+    result = evaluate_uncapped(gt, pred)
     assert ap(result, difficulty="easy") == pytest.approx(100.0)
     assert ap(result, difficulty="moderate") == pytest.approx(50.0)
     # Exactly 40 px is not under Easy's limit: a counted FP there too (50 %).
-    at_limit = evaluate_frames(gt, [[car(0, score=0.5), car(4, score=0.9, height_px=40.0)]])
+    at_limit = evaluate_uncapped(gt, [[car(0, score=0.5), car(4, score=0.9, height_px=40.0)]])
     assert ap(at_limit, difficulty="easy") == pytest.approx(50.0)
 
 
@@ -195,19 +203,19 @@ def test_dontcare_regions_swallow_false_positives_in_2d_only():
                            location=(-100.0, 0.0, 5.0), rotation_y=0.0)
     gt = [[car(0), dontcare]]
     inside = car(5, score=0.9, box2d=(1100.0, 100.0, 1200.0, 200.0))
-    result = evaluate_frames(gt, [[car(0, score=0.5), inside]])
+    result = evaluate_uncapped(gt, [[car(0, score=0.5), inside]])
     assert ap(result, metric="2d", overlap="0.7") == pytest.approx(100.0)
     assert ap(result, metric="bev", overlap="0.7") == pytest.approx(50.0)
     assert ap(result, metric="3d", overlap="0.7") == pytest.approx(50.0)
     assert result.gt == 1
     half = car(5, score=0.9, box2d=(950.0, 100.0, 1050.0, 200.0))
-    result = evaluate_frames(gt, [[car(0, score=0.5), half]])
+    result = evaluate_uncapped(gt, [[car(0, score=0.5), half]])
     assert ap(result, metric="2d", overlap="0.5") == pytest.approx(50.0)
     assert ap(result, metric="2d", overlap="0.3") == pytest.approx(100.0)
 
 
 def test_detections_of_other_classes_are_not_evaluated():
-    result = evaluate_frames([[car(0)]], [[car(3, score=0.9, type="Pedestrian"), car(0, score=0.5)]])
+    result = evaluate_uncapped([[car(0)]], [[car(3, score=0.9, type="Pedestrian"), car(0, score=0.5)]])
     assert ap(result) == pytest.approx(100.0)
     assert result.predictions == 1
 
@@ -219,7 +227,7 @@ def test_gt_order_decides_who_gets_a_shared_detection():
     first = replace(car(0), location=(0.0, 1.6, 20.0), rotation_y=0.0)
     second = replace(first, location=(1.0, 1.6, 20.0))
     between = replace(first, location=(0.5, 1.6, 20.0), score=0.9)
-    result = evaluate_frames([[first, second]], [[between]])
+    result = evaluate_uncapped([[first, second]], [[between]])
     assert ap(result, metric="bev", overlap="0.5") == pytest.approx(50.0)
 
 
@@ -231,13 +239,13 @@ def test_static_and_moving_subsets():
     both = [[car(0, score=0.9), car(1, score=0.8)]]
     static_only = [[car(0, score=0.9)]]
     for objects in ("static", "moving"):
-        result = evaluate_frames(gt, both, gt_moving=moving, objects=objects)
+        result = evaluate_uncapped(gt, both, gt_moving=moving, objects=objects)
         assert ap(result) == pytest.approx(100.0)
         assert result.gt == 1
-    assert ap(evaluate_frames(gt, static_only, gt_moving=moving, objects="moving")) == 0.0
-    assert ap(evaluate_frames(gt, static_only, gt_moving=moving, objects="all")) == pytest.approx(50.0)
+    assert ap(evaluate_uncapped(gt, static_only, gt_moving=moving, objects="moving")) == 0.0
+    assert ap(evaluate_uncapped(gt, static_only, gt_moving=moving, objects="all")) == pytest.approx(50.0)
     with pytest.raises(ValueError, match="gt_moving"):
-        evaluate_frames(gt, both, objects="moving")
+        evaluate_uncapped(gt, both, objects="moving")
 
 
 def test_min_frame_confidence_keeps_confident_frames():
@@ -245,25 +253,25 @@ def test_min_frame_confidence_keeps_confident_frames():
     # Frame 2: GT, no predictions (mean counts as 0).
     gt = [[car(0)], [car(1)], [car(2)]]
     pred = [[car(0, score=0.9)], [car(6, score=0.5)], []]
-    everything = evaluate_frames(gt, pred)
+    everything = evaluate_uncapped(gt, pred)
     assert everything.frames == 3
-    assert evaluate_frames(gt, pred, min_frame_confidence=0.0).frames == 3
-    confident = evaluate_frames(gt, pred, min_frame_confidence=0.8)
+    assert evaluate_uncapped(gt, pred, min_frame_confidence=0.0).frames == 3
+    confident = evaluate_uncapped(gt, pred, min_frame_confidence=0.8)
     assert (confident.frames, confident.gt, confident.predictions) == (1, 1, 1)
     assert ap(confident) == pytest.approx(100.0)
     # 0.5 keeps frames 0 and 1: n = 2, one TP at 0.9 (precision 1 up to k = 20) -> 50 %.
-    middle = evaluate_frames(gt, pred, min_frame_confidence=0.5)
+    middle = evaluate_uncapped(gt, pred, min_frame_confidence=0.5)
     assert middle.frames == 2 and ap(middle) == pytest.approx(50.0)
 
 
 def test_predictions_need_scores():
     with pytest.raises(ValueError, match="score"):
-        evaluate_frames([[car(0)]], [[car(0)]])
+        evaluate_uncapped([[car(0)]], [[car(0)]])
 
 
 def test_json_shape():
-    data = evaluate_frames([[car(0)]], [[car(0, score=0.9)]]).to_json()
-    assert set(data) == {"Car", "frames", "gt", "predictions"}
+    data = evaluate_uncapped([[car(0)]], [[car(0, score=0.9)]]).to_json()
+    assert set(data) == {"Car", "frames", "gt", "predictions", "warnings"}
     assert set(data["Car"]) == {"AP40", "AP11"}
     for by_metric in data["Car"].values():
         assert set(by_metric) == {"3d", "bev", "2d"}
@@ -299,8 +307,8 @@ def clean_scene(hits, gt_count=8):
 def test_extra_false_positives_never_raise_ap(hits, extra_scores):
     gt, pred = clean_scene(hits)
     extra = [car(40 + i, score=s) for i, s in enumerate(extra_scores)]
-    before = evaluate_frames(gt, pred, config=replace(EvaluationConfig(), metrics=("bev",)))
-    after = evaluate_frames(gt, [pred[0] + extra], config=replace(EvaluationConfig(), metrics=("bev",)))
+    before = evaluate_uncapped(gt, pred, config=replace(EvaluationConfig(), metrics=("bev",)))
+    after = evaluate_uncapped(gt, [pred[0] + extra], config=replace(EvaluationConfig(), metrics=("bev",)))
     for recall_set in ("AP40", "AP11"):
         assert ap(after, recall_set, "bev") <= ap(before, recall_set, "bev") + 1e-9
 
@@ -317,7 +325,7 @@ def test_worse_ranking_never_raises_ap(hits, data):
     index = data.draw(st.sampled_from(true_positives))
     lowered = list(pred[0])
     lowered[index] = replace(lowered[index], score=lowered[index].score * data.draw(st.floats(0, 1)))
-    before, after = evaluate_frames(gt, pred, config=config), evaluate_frames(gt, [lowered], config=config)
+    before, after = evaluate_uncapped(gt, pred, config=config), evaluate_uncapped(gt, [lowered], config=config)
     for recall_set in ("AP40", "AP11"):
         assert ap(after, recall_set, "bev") <= ap(before, recall_set, "bev") + 1e-9
 
@@ -325,10 +333,10 @@ def test_worse_ranking_never_raises_ap(hits, data):
 # --- differential check against a plain-loop reference -------------------------------------
 
 
-def reference_ap(gt_frames, pred_frames, metric, min_overlap, difficulty, recall_set):
-    """A loop-by-loop transcription of the devkit's cleanData / computeStatistics / eval_class,
-    with this project's per-step thresholds (the k-th step's threshold is the ceil(k n / 40)-th
-    best TP score)."""
+def reference_ap(gt_frames, pred_frames, metric, min_overlap, difficulty, recall_set, mode):
+    """A loop-by-loop transcription of the devkit's cleanData / computeStatistics / getThresholds
+    / eval_class (``mode="devkit"``), or with the uncapped per-step thresholds (the k-th step's
+    threshold is the ceil(k n / 40)-th best TP score)."""
     def overlap_matrix(dets, gts):  # (D, G), from the separately tested IoU module
         if metric == "2d":
             return iou_2d(np.array([d.box2d for d in dets])[:, None], np.array([g.box2d for g in gts])[None])
@@ -416,16 +424,28 @@ def reference_ap(gt_frames, pred_frames, metric, min_overlap, difficulty, recall
         scores += statistics(gt_frames[f], pred_frames[f], ignored_gt[f], ignored_det[f], False, 0,
                              overlaps[f])[2]
     scores.sort(reverse=True)
+    if mode == "uncapped":
+        slots = [scores[max(1, math.ceil(k * n_gt / 40)) - 1]
+                 if max(1, math.ceil(k * n_gt / 40)) <= len(scores) else None for k in range(41)]
+    else:  # getThresholds: one recall position per score, taken when nearest the target
+        slots, current = [], 0.0
+        for i, score in enumerate(scores):
+            left = (i + 1) / n_gt
+            right = (i + 2) / n_gt if i < len(scores) - 1 else left
+            if right - current < current - left and i < len(scores) - 1:
+                continue
+            slots.append(score)
+            current += 1 / 40.0
+        slots = (slots + [None] * 41)[:41]
     precision = []
-    for k in range(41):
-        needed = max(1, math.ceil(k * n_gt / 40))
-        if needed > len(scores):
+    for threshold in slots:
+        if threshold is None:
             precision.append(0.0)
             continue
         tp = fp = 0
         for f in range(len(gt_frames)):
             t, p, _ = statistics(gt_frames[f], pred_frames[f], ignored_gt[f], ignored_det[f], True,
-                                 scores[needed - 1], overlaps[f])
+                                 threshold, overlaps[f])
             tp, fp = tp + t, fp + p
         precision.append(tp / (tp + fp) if tp + fp else 0.0)
     precision = [max(precision[k:]) for k in range(41)]
@@ -476,18 +496,20 @@ def random_scene(rng, frames):
     return gt_frames, pred_frames
 
 
+@pytest.mark.parametrize("mode", ["devkit", "uncapped"])
 @pytest.mark.parametrize("seed", [0, 1, 2, 3])
-def test_matches_plain_loop_reference(seed):
+def test_matches_plain_loop_reference(seed, mode):
     rng = np.random.default_rng(seed)
     gt_frames, pred_frames = random_scene(rng, frames=20)
-    config = replace(EvaluationConfig(), overlaps=(0.5, 0.3))
+    config = replace(EvaluationConfig(), overlaps=(0.5, 0.3), recall_thresholds=mode)
     result = evaluate_frames(gt_frames, pred_frames, config=config)
     checked = 0
     for metric in ("3d", "bev", "2d"):
         for overlap in (0.5, 0.3):
             for difficulty in (EASY, MODERATE, HARD):
                 for recall_set in ("AP40", "AP11"):
-                    expected = reference_ap(gt_frames, pred_frames, metric, overlap, difficulty, recall_set)
+                    expected = reference_ap(gt_frames, pred_frames, metric, overlap, difficulty, recall_set,
+                                            mode)
                     got = ap(result, recall_set, metric, f"{overlap:g}", difficulty.name)
                     if expected is None:
                         assert got is None

@@ -14,16 +14,13 @@ Semantics follow the official KITTI object devkit (``evaluate_object.cpp``):
   taken by an ignored GT, or an ignored detection taken by any GT, is consumed without counting;
   an ignored GT left without a detection is no false negative; an ignored detection left over is
   no false positive.
-- Precision is measured at score thresholds taken from the true-positive scores at the 41 even
-  recall steps ``r_k = k / 40`` and made monotone (``p_k = max_{j >= k} p_j``).
+- Precision is measured at score thresholds taken from the true-positive scores, one per even
+  recall step ``r_k = k / 40`` (41 slots), and made monotone (``p_k = max_{j >= k} p_j``).
   AP_R40 = mean of ``p_1 .. p_40``, AP_R11 = mean of ``p_0, p_4, .., p_40``; in percent.
-
-One deliberate difference from the devkit: the devkit walks the sorted true-positive scores and
-moves one recall step per score, so with fewer than 40 counted GT boxes it runs out of scores
-after ``n`` steps and caps AP at about ``n / 40`` even for perfect detections. Here the
-threshold of step k is the highest score at which the recall reaches ``k / 40`` (the
-``ceil(k * n / 40)``-th best true-positive score); a step the detections never reach gets
-precision 0. Perfect detections give AP 100 for any number of GT boxes.
+  The thresholds come from the devkit's walk (:mod:`vsrd.recall_thresholds`), which caps AP near
+  ``n / 40`` when fewer than 40 GT boxes count (a warning says so); the ``uncapped`` option of
+  ``EvaluationConfig.recall_thresholds`` takes the highest score reaching each step instead (not
+  comparable with papers).
 
 DontCare GT boxes act as in the devkit's 2D evaluation: a leftover detection whose 2D box lies
 in a DontCare region by more than the overlap (intersection over the detection's area) is no
@@ -34,6 +31,7 @@ KITTI-360 ground truth has none.
 from __future__ import annotations
 
 import json
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -45,6 +43,9 @@ from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import KittiObject, read_kitti_labels
 from vsrd.data.sequence import DataError
 from vsrd.iou import bev_and_3d_iou, iou_2d
+from vsrd.recall_thresholds import RecallThresholds, small_set_warning, step_thresholds
+
+log = logging.getLogger(__name__)
 
 ObjectKind = Literal["all", "static", "moving"]
 """Which ground truth counts: all of it, only static objects or only moving ones."""
@@ -90,6 +91,10 @@ class EvaluationConfig:
     """``AP40``: recall steps 1/40 .. 1; ``AP11``: 0, 0.1, .., 1 (every 4th of the 41 steps)."""
     recall_steps: int = 40
     """Number of recall intervals of the threshold grid (41 points, as the devkit)."""
+    recall_thresholds: RecallThresholds = "devkit"
+    """``devkit``: the official devkit's threshold walk (AP capped near n/40 with fewer than 40
+    counted GT boxes, as in papers); ``uncapped``: the highest score reaching each recall step
+    (perfect detections give 100 for any n; not comparable with papers)."""
 
 
 RECALL_SET_STEPS: dict[str, slice] = {"AP40": slice(1, None), "AP11": slice(0, None, 4)}
@@ -114,15 +119,18 @@ class EvaluationResult:
     """Predictions of the class in those frames."""
     counted_gt: dict[str, int] = field(default_factory=dict)
     """Per difficulty, the GT boxes that count (the recall denominator)."""
+    warnings: tuple[str, ...] = ()
+    """Caveats of the numbers (a difficulty with too few GT boxes for the devkit walk)."""
 
     def to_json(self) -> dict:
         """The JSON form: ``{class: {recall_set: {metric: {overlap: {difficulty: AP}}}},
-        "frames": n, "gt": n, "predictions": n}``."""
+        "frames": n, "gt": n, "predictions": n, "warnings": [text, ...]}``."""
         return {
             self.class_name: self.ap,
             "frames": self.frames,
             "gt": self.gt,
             "predictions": self.predictions,
+            "warnings": list(self.warnings),
         }
 
 
@@ -189,14 +197,19 @@ def evaluate_frames(
         recall_set: {metric: {} for metric in config.metrics} for recall_set in config.recall_sets
     }
     counted_gt: dict[str, int] = {}
+    warnings: list[str] = []
     for difficulty in config.difficulties:
         flags = [_ignore_flags(bucket, difficulty) for bucket in buckets]
         counted = int(sum((gt_ignore == 0).sum() for gt_ignore, _ in flags))
         counted_gt[difficulty.name] = counted
+        warning = small_set_warning(difficulty.name, counted, config.recall_steps)
+        if warning is not None and config.recall_thresholds == "devkit":
+            log.warning(warning)
+            warnings.append(warning)
         for metric in config.metrics:
             for overlap in config.overlaps:
                 precision = _interpolated_precision(
-                    buckets, flags, metric, overlap, counted, config.recall_steps
+                    buckets, flags, metric, overlap, counted, config
                 )
                 for recall_set in config.recall_sets:
                     by_difficulty = ap[recall_set][metric].setdefault(overlap_key(overlap), {})
@@ -208,6 +221,7 @@ def evaluate_frames(
         gt=int(sum(frame.counted_kind.sum() for frame in frames)),
         predictions=int(sum(frame.det_is_class.sum() for frame in frames)),
         counted_gt=counted_gt,
+        warnings=tuple(warnings),
     )
 
 
@@ -218,7 +232,9 @@ def format_table(result: EvaluationResult | dict) -> str:
     returns).
     """
     data = result.to_json() if isinstance(result, EvaluationResult) else result
-    class_name = next(key for key in data if key not in ("frames", "gt", "predictions"))
+    class_name = next(
+        key for key in data if key not in ("frames", "gt", "predictions", "warnings")
+    )
     lines = [
         f"{class_name}: {data['frames']} frames, {data['gt']} GT boxes, "
         f"{data['predictions']} predictions"
@@ -236,6 +252,8 @@ def format_table(result: EvaluationResult | dict) -> str:
                     for value in values.values()
                 )
                 lines.append(f"{metric + '@' + overlap:<12}{cells}")
+    if data.get("warnings"):
+        lines += [""] + [f"WARNING {text}" for text in data["warnings"]]
     return "\n".join(lines)
 
 
@@ -598,9 +616,13 @@ def _interpolated_precision(
     metric: str,
     overlap: float,
     counted_gt: int,
-    recall_steps: int,
+    config: EvaluationConfig,
 ) -> np.ndarray | None:
-    """The 41 monotone precisions at recall ``k / recall_steps``; None without counted GT."""
+    """The 41 monotone precisions of the recall steps; None without counted GT.
+
+    Thresholds per step from :func:`vsrd.recall_thresholds.step_thresholds` (the devkit walk by
+    default); a step without a threshold has precision 0.
+    """
     if counted_gt == 0:
         return None
     scores = np.concatenate(
@@ -610,13 +632,12 @@ def _interpolated_precision(
             for bucket, (gt_ignore, det_ignore) in zip(buckets, flags)
         ]
     )
-    scores = np.sort(scores)[::-1]
-    steps = np.arange(recall_steps + 1)
-    needed = np.maximum(1, -(-steps * counted_gt // recall_steps))  # ceil(k n / steps), >= 1
-    reached = needed <= len(scores)
-    precision = np.zeros(recall_steps + 1)
-    if reached.any():
-        thresholds, inverse = np.unique(scores[needed[reached] - 1], return_inverse=True)
+    step_scores, steps = step_thresholds(
+        scores, counted_gt, config.recall_steps, config.recall_thresholds
+    )
+    precision = np.zeros(config.recall_steps + 1)
+    if len(steps):
+        thresholds, inverse = np.unique(step_scores, return_inverse=True)
         true_positives = np.zeros(len(thresholds), dtype=np.int64)
         false_positives = np.zeros(len(thresholds), dtype=np.int64)
         for bucket, (gt_ignore, det_ignore) in zip(buckets, flags):
@@ -625,5 +646,5 @@ def _interpolated_precision(
             false_positives += fp
         detected = true_positives + false_positives
         at_threshold = np.where(detected > 0, true_positives / np.maximum(detected, 1), 0.0)
-        precision[reached] = at_threshold[inverse.reshape(-1)]
+        precision[steps] = at_threshold[inverse.reshape(-1)]
     return np.maximum.accumulate(precision[::-1])[::-1]

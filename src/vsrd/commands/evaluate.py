@@ -34,10 +34,19 @@ class Evaluate:
     other kind is ignored (matched predictions are neither true nor false positives)."""
     metric_set: Literal["all", "r40", "r11"] = "all"
     """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
+    recall_thresholds: Literal["devkit", "uncapped"] = "devkit"
+    """``devkit``: the official KITTI devkit's score thresholds (comparable with papers; AP is
+    capped near n/40 when fewer than 40 ground-truth boxes count, and a warning says so).
+    ``uncapped``: the highest score reaching each recall step, so perfect detections give 100
+    for any n (not comparable with papers)."""
 
     def run(self) -> None:
         recall_sets = {"all": ("AP40", "AP11"), "r40": ("AP40",), "r11": ("AP11",)}
-        config = replace(EvaluationConfig(), recall_sets=recall_sets[self.metric_set])
+        config = replace(
+            EvaluationConfig(),
+            recall_sets=recall_sets[self.metric_set],
+            recall_thresholds=self.recall_thresholds,
+        )
         results = evaluate_directories(
             self.gt,
             self.pred,
