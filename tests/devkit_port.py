@@ -82,7 +82,12 @@ def load_port():
         _fetch_port_files(target)
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    return importlib.import_module(f"{PACKAGE}.eval")
+    module = importlib.import_module(f"{PACKAGE}.eval")
+    for name in ("eval", "rotate_iou"):  # keep numba's compiled code beside the files
+        for function in vars(importlib.import_module(f"{PACKAGE}.{name}")).values():
+            if isinstance(function, numba.core.registry.CPUDispatcher):
+                function.enable_caching()
+    return module
 
 
 def annotations(frame: list[KittiObject], with_score: bool) -> dict[str, np.ndarray]:

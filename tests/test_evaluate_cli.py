@@ -54,7 +54,7 @@ def test_cli_prints_a_table_and_writes_json_of_the_documented_shape(folders, tmp
                 assert set(by_difficulty) == {"easy", "moderate", "hard"}
     # 1 TP of 3 GT (frame 13 has no prediction file: its car is a miss). The devkit's walk
     # takes the one TP score as the threshold of slot 0 (precision 1), every later slot has
-    # precision 0: AP40 (slots 1..40) = 0, AP11 (slots 0, 4, .., 40) = 1 / 11. With 3 < 40
+    # precision 0: AP40 (slots 1..40) = 0, AP11 (slots 0, 4, .., 40) = 1 / 11. With 3 <= 40
     # counted boxes the table and the JSON warn, naming the uncapped option.
     assert data["Car"]["AP40"]["3d"]["0.7"]["easy"] == 0.0
     assert data["Car"]["AP11"]["bev"]["0.5"]["hard"] == pytest.approx(100 / 11)

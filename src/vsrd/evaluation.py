@@ -17,8 +17,8 @@ Semantics follow the official KITTI object devkit (``evaluate_object.cpp``):
 - Precision is measured at score thresholds taken from the true-positive scores, one per even
   recall step ``r_k = k / 40`` (41 slots), and made monotone (``p_k = max_{j >= k} p_j``).
   AP_R40 = mean of ``p_1 .. p_40``, AP_R11 = mean of ``p_0, p_4, .., p_40``; in percent.
-  The thresholds come from the devkit's walk (:mod:`vsrd.recall_thresholds`), which caps AP near
-  ``n / 40`` when fewer than 40 GT boxes count (a warning says so); the ``uncapped`` option of
+  The thresholds come from the devkit's walk (:mod:`vsrd.recall_thresholds`), which caps AP40 at
+  ``(n - 1) / 40`` when 40 or fewer GT boxes count (a warning says so); the ``uncapped`` option of
   ``EvaluationConfig.recall_thresholds`` takes the highest score reaching each step instead (not
   comparable with papers).
 
@@ -92,7 +92,7 @@ class EvaluationConfig:
     recall_steps: int = 40
     """Number of recall intervals of the threshold grid (41 points, as the devkit)."""
     recall_thresholds: RecallThresholds = "devkit"
-    """``devkit``: the official devkit's threshold walk (AP capped near n/40 with fewer than 40
+    """``devkit``: the official devkit's threshold walk (AP40 capped at (n - 1)/40 with n <= 40
     counted GT boxes, as in papers); ``uncapped``: the highest score reaching each recall step
     (perfect detections give 100 for any n; not comparable with papers)."""
 

@@ -9,17 +9,18 @@ ways of choosing them (``EvaluationConfig.recall_thresholds``):
   ``(i + 1) / n`` per score, and takes a score when its recall is at least as near the current
   target ``r`` as the next score's recall; each taken score moves the target by 1/40. Precision
   ``k`` is measured at the ``k``-th taken score, whatever recall that score really reaches; slots
-  after the last taken score have precision 0. With fewer than 40 counted ground-truth boxes the
-  walk runs out of scores after ``n`` steps, which caps AP near ``n / 40`` even for perfect
-  detections: papers' numbers carry that cap, so the default keeps it.
+  after the last taken score have precision 0. With 40 or fewer counted ground-truth boxes the
+  walk runs out of scores after ``n`` slots, which caps AP40 at ``(n - 1) / 40`` even for
+  perfect detections (97.5 % with exactly 40; from 41 boxes on all 41 slots fill): papers'
+  numbers carry that cap, so the default keeps it and warns.
 - ``uncapped``: the threshold of step k is the highest score at which the recall reaches
   ``k / 40`` (the ``ceil(k n / 40)``-th best true-positive score, at least the first); a step the
   detections never reach has precision 0. Perfect detections give AP 100 for any n. Not the
   devkit, so not comparable with published numbers.
 
-Example (4 counted GT, true-positive scores 0.9 and 0.7): the devkit walk takes both scores (the
-walk takes every score while the recall is behind the target), so steps 0 and 1 get thresholds
-0.9 and 0.7; the uncapped variant gives steps 0..10 the threshold 0.9 and 11..20 the 0.7.
+Example (4 counted GT, true-positive scores 0.9 and 0.7): the devkit walk takes 0.9 for target 0
+and the last score always, so slots 0 and 1 get thresholds 0.9 and 0.7 and the rest precision 0;
+the uncapped variant gives steps 0..10 the threshold 0.9 and 11..20 the 0.7.
 
 >>> devkit_step_thresholds([0.9, 0.7], counted_gt=4)
 (array([0.9, 0.7]), array([0, 1]))
@@ -38,8 +39,6 @@ import numpy as np
 RecallThresholds = Literal["devkit", "uncapped"]
 """How the score threshold of each recall step is chosen (see the module docstring)."""
 
-DEVKIT_MIN_GT = 40
-"""With fewer counted ground-truth boxes than recall steps the devkit walk caps AP."""
 
 
 def devkit_step_thresholds(
@@ -102,11 +101,12 @@ def step_thresholds(
 
 def small_set_warning(difficulty: str, counted_gt: int, recall_steps: int = 40) -> str | None:
     """The warning for a difficulty whose counted GT is too few for the devkit walk, or None."""
-    if not 0 < counted_gt < max(DEVKIT_MIN_GT, recall_steps):
+    if not 0 < counted_gt <= recall_steps:
         return None
+    cap = 100 * (counted_gt - 1) / recall_steps
     return (
-        f"{difficulty}: only {counted_gt} counted ground-truth boxes (< {recall_steps}); the "
-        f"KITTI devkit's threshold walk caps AP near {counted_gt}/{recall_steps} = "
-        f"{100 * counted_gt / recall_steps:.1f} % here (the default, as in papers); "
-        "--recall-thresholds uncapped gives the uncapped variant (not comparable with papers)"
+        f"{difficulty}: only {counted_gt} counted ground-truth boxes (fewer than 41); the KITTI "
+        f"devkit's threshold walk caps AP40 at {cap:.1f} % here even for perfect detections (the "
+        "default, as in papers); --recall-thresholds uncapped gives the uncapped variant (not "
+        "comparable with papers)"
     )

@@ -36,7 +36,7 @@ class Evaluate:
     """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
     recall_thresholds: Literal["devkit", "uncapped"] = "devkit"
     """``devkit``: the official KITTI devkit's score thresholds (comparable with papers; AP is
-    capped near n/40 when fewer than 40 ground-truth boxes count, and a warning says so).
+    capped at (n - 1)/40 when only n <= 40 ground-truth boxes count, and a warning says so).
     ``uncapped``: the highest score reaching each recall step, so perfect detections give 100
     for any n (not comparable with papers)."""
 
