@@ -108,7 +108,7 @@ def test_prediction_without_ground_truth_is_an_error_listing_it(folders):
     write_kitti_labels(pred / SEQUENCE / "0000000099.txt", [car(0, score=0.5)])
     write_kitti_labels(pred / "other_sequence" / "0000000012.txt", [car(0, score=0.5)])
     with pytest.raises(DataError, match="2 prediction file") as error:
-        main(["evaluate", "--gt", str(gt), "--pred", str(pred)])
+        evaluate_directories(gt, pred)
     assert "0000000099.txt" in str(error.value) and "other_sequence" in str(error.value)
 
 

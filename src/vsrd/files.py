@@ -28,8 +28,22 @@ def write_text_atomic(path: Path, text: str) -> None:
     write_atomic(path, lambda temporary: Path(temporary).write_text(text))
 
 
+def write_bytes_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically."""
+    write_atomic(path, lambda temporary: Path(temporary).write_bytes(data))
+
+
 def save_torch_atomic(state: object, path: Path) -> None:
-    """``torch.save`` to ``path`` atomically."""
+    """``torch.save`` to ``path`` atomically, byte-reproducibly.
+
+    ``torch.save`` to a file name stores that name (here the temporary one) as the archive's
+    folder inside the zip; saved to memory it stores the fixed name ``archive``, so the same
+    state gives the same bytes.
+    """
+    import io
+
     import torch
 
-    write_atomic(path, lambda temporary: torch.save(state, temporary))
+    buffer = io.BytesIO()
+    torch.save(state, buffer)
+    write_bytes_atomic(path, buffer.getvalue())

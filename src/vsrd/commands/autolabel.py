@@ -77,11 +77,18 @@ class Autolabel:
     """Override the preset's optimisation steps (the warm-up keeps its share)."""
     progress: bool = True
     """Show a progress bar."""
+    overwrite: bool = False
+    """Delete this output folder's earlier autolabel outputs (config.json, run.json, labels/,
+    targets/) and start afresh; without it a folder made with another preset, --steps or
+    --frames is refused (a matching one resumes)."""
 
     def run(self) -> None:
         from vsrd.autolabel.config import preset
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
+
+        from vsrd.commands.autolabel_resume import check_resume, forget_failed_run, record_run
+        from vsrd.validation import ensure_output_folder
 
         try:
             frames = parse_frames(self.frames)
@@ -93,13 +100,31 @@ class Autolabel:
             if self.steps is not None:
                 config = config.with_steps(self.steps)
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
+            ensure_output_folder(self.out)
+            config_existed = check_resume(self.out, config.to_dict(), sequence.name, self.frames,
+                                          self.overwrite)
+        except (DataError, ValueError, FileNotFoundError) as error:
+            print(f"vsrd autolabel: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+        try:
+            record_run(self.out, sequence.name, self.frames)
             summary = label_sequence(
                 sequence, self.out, config, device=device, shard=shard,
                 max_targets=self.max_targets, progress=self.progress, spread=self.spread_targets,
             )
-        except (DataError, ValueError, FileNotFoundError) as error:
-            print(f"vsrd autolabel: error: {error}", file=sys.stderr)
-            raise SystemExit(2) from None
+            if (summary.targets == 0 and not summary.skipped and shard == (0, 1)
+                    and self.max_targets is None):
+                raise DataError(
+                    f"{sequence.name}: no car instance to label in any of its "
+                    f"{len(sequence.frames)} frames (instance maps of "
+                    f"{sequence.frames[0].instance_path.parent})"
+                )
+        except BaseException as error:
+            forget_failed_run(self.out, config_existed)
+            if isinstance(error, (DataError, ValueError, FileNotFoundError)):
+                print(f"vsrd autolabel: error: {error}", file=sys.stderr)
+                raise SystemExit(2) from None
+            raise
         print(
             f"{sequence.name}: shard {shard[0]}/{shard[1]}: {summary.labeled} targets labeled, "
             f"{summary.existing} already done, {len(summary.skipped)} groups skipped "

@@ -37,6 +37,10 @@ class Detect:
         from vsrd.detector.checkpoint import load_detector
         from vsrd.detector.infer import detect_sequence, write_detections
 
+        from vsrd.validation import ensure_output_folder
+
+        sequences = [open_sequence(self.root, name) for name in self.sequences]  # checked first
+        ensure_output_folder(self.out)
         device = self.device
         if device == "auto":
             device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -45,8 +49,7 @@ class Detect:
             config = dataclasses.replace(
                 config, decode=dataclasses.replace(config.decode, score_threshold=self.score_threshold)
             )
-        for name in self.sequences:
-            sequence = open_sequence(self.root, name)
+        for sequence in sequences:
             detections = detect_sequence(
                 model, config, sequence, batch_size=self.batch_size, device=device, progress=True
             )

@@ -47,6 +47,10 @@ class Evaluate:
             recall_sets=recall_sets[self.metric_set],
             recall_thresholds=self.recall_thresholds,
         )
+        if self.json is not None:
+            from vsrd.validation import ensure_output_folder
+
+            ensure_output_folder(self.json.parent, "--json")
         results = evaluate_directories(
             self.gt,
             self.pred,

@@ -20,7 +20,7 @@ class ExportGt:
     """Output folder; labels go to OUT/SEQUENCE/<frame>.txt, moving flags to OUT/SEQUENCE/moving.json."""
 
     def run(self) -> None:
-        summary = export_ground_truth(self.root, self.sequence, self.out)
+        summary = export_ground_truth(self.root, self.sequence, self.out)  # checks before writing
         print(
             f"wrote {summary.boxes} boxes in {summary.frames} frames to {summary.directory}"
             + (f" ({summary.masks_without_box} car masks without a 3D box left out)"

@@ -65,6 +65,10 @@ class Synth:
         )
 
     def run(self) -> None:
+        from vsrd.validation import check_synth_options, ensure_output_folder
+
+        check_synth_options(self)
+        ensure_output_folder(self.root, "--root")
         summary = generate_sequence(self.root, self.config())
         print(
             f"{summary.sequence}: {summary.frames} frames, {summary.cars} cars "

@@ -83,7 +83,11 @@ class Train:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.train import train_detector
 
+        from vsrd.validation import check_training_inputs, ensure_output_folder
+
         detector, train = self.resolved()
         sequences = [open_sequence(self.root, name) for name in self.sequences]
+        check_training_inputs(sequences, self.labels)
+        ensure_output_folder(self.out)
         path = train_detector(sequences, self.labels, self.out, detector, train, init=self.init)
         print(f"checkpoint: {path}")

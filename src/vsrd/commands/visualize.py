@@ -55,7 +55,10 @@ class Visualize:
         from vsrd.data.folder import open_sequence
         from vsrd.report.build import ReportConfig, build_report
 
+        from vsrd.validation import ensure_output_folder
+
         sequence = open_sequence(self.root, self.sequence)
+        ensure_output_folder(self.out)
         ground_truth = self._ground_truth(sequence.name)
         config = ReportConfig()
         config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample),

@@ -65,22 +65,30 @@ def frame_ground_truth(
 
 
 def export_ground_truth(root: str | Path, sequence_name: str, out: str | Path) -> ExportSummary:
-    """Write ``<out>/<sequence>/<frame:010d>.txt`` for every frame and ``moving.json``."""
+    """Write ``<out>/<sequence>/<frame:010d>.txt`` for every frame and ``moving.json``.
+
+    Every frame is read and checked before the first file is written, so bad input (a corrupt
+    instance map, a missing XML) leaves no half-way output.
+    """
+    from vsrd.validation import ensure_output_folder
+
     sequence = read_kitti360(root, sequence_name)
     ground_truth = read_kitti360_ground_truth(root, sequence_name)
     true_poses = read_true_poses(Path(root), sequence_name)
+    ensure_output_folder(Path(out))
     directory = Path(out) / sequence_name
-    moving_flags: dict[str, list[int]] = {}
-    total_boxes = total_unmatched = 0
+    per_frame: list[tuple[str, list[KittiObject], list[bool]]] = []
+    total_unmatched = 0
     for frame in tqdm(sequence.frame_indices, desc=f"export-gt {sequence_name}", unit="frame"):
         pose = true_poses.get(frame, sequence.frame(frame).cam_to_world)
         labels, moving, unmatched = frame_ground_truth(sequence, ground_truth, frame, pose)
-        stem = f"{frame:010d}"
-        write_kitti_labels(directory / f"{stem}.txt", labels)
-        moving_flags[stem] = [int(flag) for flag in moving]
-        total_boxes += len(labels)
+        per_frame.append((f"{frame:010d}", labels, moving))
         total_unmatched += unmatched
+    for stem, labels, _ in per_frame:
+        write_kitti_labels(directory / f"{stem}.txt", labels)
+    moving_flags = {stem: [int(flag) for flag in moving] for stem, _, moving in per_frame}
     write_text_atomic(directory / MOVING_FILE, json.dumps(moving_flags, indent=0, sort_keys=True))
     if total_unmatched:
         log.info("%s: %d car masks have no 3D box and were left out", sequence_name, total_unmatched)
+    total_boxes = sum(len(labels) for _, labels, _ in per_frame)
     return ExportSummary(directory, len(sequence.frames), total_boxes, total_unmatched)

@@ -78,10 +78,18 @@ def read_perspective(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
 
 
 def read_cam0_to_world(path: Path) -> dict[int, np.ndarray]:
-    """Frame index -> (4, 4) camera-to-world pose from ``cam0_to_world.txt``."""
+    """Frame index -> (4, 4) camera-to-world pose from ``cam0_to_world.txt``.
+
+    Raises:
+        DataError: naming file, line and frame, for a malformed or non-finite line, a pose that
+            is not rigid (see :func:`vsrd.validation.check_rigid_pose`) or a repeated frame.
+    """
+    from vsrd.validation import check_rigid_pose
+
     if not path.is_file():
         raise DataError(f"missing pose file: {path}")
     poses = {}
+    first_line: dict[int, int] = {}
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         fields = line.split()
         if not fields:
@@ -97,6 +105,12 @@ def read_cam0_to_world(path: Path) -> dict[int, np.ndarray]:
             raise DataError(f"{path}:{number}: non-numeric value") from None
         if not np.isfinite(matrix).all():
             raise DataError(f"{path}:{number}: NaN or infinite pose (frame {frame})")
+        if frame in first_line:
+            raise DataError(
+                f"{path}:{number}: frame {frame} repeated (first on line {first_line[frame]})"
+            )
+        check_rigid_pose(matrix, f"{path}:{number} (frame {frame})")
+        first_line[frame] = number
         poses[frame] = matrix
     if not poses:
         raise DataError(f"{path}: no poses")

@@ -1,0 +1,110 @@
+"""Resuming ``vsrd autolabel`` safely: one output folder holds one run's configuration.
+
+A rerun into the same ``--out`` skips finished targets, which is only right when the folder was
+made with the same resolved configuration (preset, ``--steps``) and, per sequence, the same
+``--frames`` range (another range groups frames into other targets). ``OUT/config.json`` holds
+the configuration (written by the run) and ``OUT/run.json`` the frame range per sequence
+(``{"<sequence>": "a:b" or null}``). Once the folder holds finished target records, a mismatch is refused unless ``--overwrite`` is
+given, which
+deletes the folder's earlier autolabel outputs and starts afresh. A run that fails before it
+finished a target removes the ``config.json`` / ``run.json`` it created, so it leaves no
+half-way output.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from vsrd.data.sequence import DataError
+
+CONFIG_FILE = "config.json"
+RUN_FILE = "run.json"
+OUTPUT_FOLDERS = ("labels", "targets")
+
+
+def _differences(old: object, new: object, path: str = "") -> list[str]:
+    if isinstance(old, dict) and isinstance(new, dict):
+        found = []
+        for key in sorted(set(old) | set(new), key=str):
+            found += _differences(old.get(key), new.get(key), f"{path}.{key}" if path else str(key))
+        return found
+    return [] if old == new else [path or "(all)"]
+
+
+def _records(folder: Path) -> bool:
+    """Whether a finished target record lies under ``folder``."""
+    return folder.is_dir() and any(folder.rglob("*.json"))
+
+
+def _read_json(path: Path) -> object:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise DataError(f"{path}: unreadable ({error}); use --overwrite to start afresh") from None
+
+
+def check_resume(out: Path, config: dict, sequence: str, frames: str | None, overwrite: bool) -> bool:
+    """Refuse (or, with ``overwrite``, clear) an output folder made by a different run.
+
+    Args:
+        out: the output folder.
+        config: the run's resolved configuration (``AutolabelConfig.to_dict()``).
+        sequence: the sequence name.
+        frames: the ``--frames`` text (None: all frames).
+        overwrite: delete earlier outputs (config.json, run.json, labels/, targets/) instead.
+
+    Returns:
+        Whether ``config.json`` existed before (False: this run creates it).
+
+    Raises:
+        DataError: the folder holds a run with another configuration or frame range.
+    """
+    out = Path(out)
+    config_path, run_path = out / CONFIG_FILE, out / RUN_FILE
+    if overwrite:
+        for name in OUTPUT_FOLDERS:
+            shutil.rmtree(out / name, ignore_errors=True)
+        config_path.unlink(missing_ok=True)
+        run_path.unlink(missing_ok=True)
+        return False
+    existed = config_path.is_file()
+    if existed and _records(out / "targets"):
+        changed = _differences(_read_json(config_path), json.loads(json.dumps(config)))
+        if changed:
+            shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
+            raise DataError(
+                f"{config_path}: the output folder holds a run with another configuration "
+                f"(differs in {shown}); use another --out, the same preset and options, or "
+                "--overwrite to start afresh"
+            )
+    runs = _read_json(run_path) if run_path.is_file() else {}
+    if not isinstance(runs, dict):
+        raise DataError(f"{run_path}: expected a JSON object; use --overwrite to start afresh")
+    if sequence in runs and runs[sequence] != frames and _records(out / "targets" / sequence):
+        raise DataError(
+            f"{run_path}: {sequence} was labelled here with --frames {runs[sequence] or '(all)'}, "
+            f"not {frames or '(all)'}; use another --out, the same --frames, or --overwrite"
+        )
+    return existed
+
+
+def record_run(out: Path, sequence: str, frames: str | None) -> None:
+    """Note the sequence's frame range in ``OUT/run.json``."""
+    from vsrd.files import write_text_atomic
+
+    run_path = Path(out) / RUN_FILE
+    runs = _read_json(run_path) if run_path.is_file() else {}
+    runs[sequence] = frames
+    write_text_atomic(run_path, json.dumps(runs, indent=1, sort_keys=True) + "\n")
+
+
+def forget_failed_run(out: Path, config_existed: bool) -> None:
+    """After a failure: remove the config.json / run.json this run created if it finished no
+    target (no record under ``targets/``)."""
+    out = Path(out)
+    if config_existed or _records(out / "targets"):
+        return
+    (out / CONFIG_FILE).unlink(missing_ok=True)
+    (out / RUN_FILE).unlink(missing_ok=True)
