@@ -55,13 +55,20 @@ def fail(command: str | None, message: str) -> None:
 
 def _parse_error_line(text: str) -> str:
     """One line from tyro's boxed parse error: the missing options, else its first sentences."""
-    lines = [line.strip(" |+-\u2502\u256d\u256e\u2570\u256f\u2500") for line in text.splitlines()]
-    lines = [line for line in lines if line and "--help" not in line and "helptext" not in line]
+    frame = " |+\u2502\u256d\u256e\u2570\u256f"
+    lines = [line.strip().strip(frame).strip() for line in text.splitlines()]
+    lines = [re.sub(r"^[-\u2500]+\s+|\s+[-\u2500]+$", "", line) for line in lines]  # box titles
+    lines = [
+        line for line in lines
+        if line and not set(line) <= set(frame + "-\u2500") and "--help" not in line
+        and "helptext" not in line
+    ]
     missing = [re.match(r"(--[A-Za-z][\w.-]*)", line) for line in lines]
     if any("Missing" in line for line in lines) and any(missing):
         options = ", ".join(dict.fromkeys(m.group(1) for m in missing if m))
         return f"missing required option {options} (see --help)"
-    return " ".join(lines[:3]) or "invalid arguments (see --help)"
+    details = lines[1:4] if len(lines) > 1 else lines  # the first line is the box's title
+    return " ".join(details) or "invalid arguments (see --help)"
 
 
 def main(argv: list[str] | None = None) -> None:
