@@ -82,7 +82,11 @@ def load_port():
         _fetch_port_files(target)
     if str(root) not in sys.path:
         sys.path.insert(0, str(root))
-    module = importlib.import_module(f"{PACKAGE}.eval")
+    try:
+        module = importlib.import_module(f"{PACKAGE}.eval")
+        importlib.import_module(f"{PACKAGE}.rotate_iou")
+    except Exception as error:  # e.g. numba.cuda imported earlier without the simulator
+        raise PortUnavailable(f"cannot import the port with numba's CUDA simulator: {error}") from None
     for name in ("eval", "rotate_iou"):  # keep numba's compiled code beside the files
         for function in vars(importlib.import_module(f"{PACKAGE}.{name}")).values():
             if isinstance(function, numba.core.registry.CPUDispatcher):

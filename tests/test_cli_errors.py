@@ -312,3 +312,20 @@ def test_torch_files_hold_no_temporary_name(tmp_path):
     names = zipfile.ZipFile(tmp_path / "a.pt").namelist()
     assert all(name.startswith("archive/") for name in names), names
     assert torch.equal(torch.load(tmp_path / "a.pt")["weights"], state["weights"])
+
+
+@pytest.mark.parametrize("command", ["autolabel", "train", "detect", "visualize"])
+def test_output_below_a_regular_file_in_the_other_commands(root, capsys, tmp_path, command):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    out = blocker / "out"
+    labels = tmp_path / "labels"
+    write_kitti_labels(labels / SEQUENCE / "0000000002.txt", [car(0, score=0.9)])
+    args = {
+        "autolabel": ["--root", str(root), "--sequence", SEQUENCE, "--out", str(out), "--preset", "quick"],
+        "train": ["--root", str(root), "--sequences", SEQUENCE, "--labels", str(labels), "--out", str(out)],
+        "detect": ["--ckpt", str(tmp_path / "missing.pt"), "--root", str(root), "--sequences", SEQUENCE,
+                   "--out", str(out)],
+        "visualize": ["--root", str(root), "--sequence", SEQUENCE, "--labels", str(labels), "--out", str(out)],
+    }[command]
+    assert f"{blocker} is a file, not a folder" in error_line(capsys, command, *args)

@@ -173,8 +173,10 @@ def test_overfitting_a_tiny_toy_set_lifts_ap(tmp_path):
     config = dataclasses.replace(TINY, augment=AugmentConfig(scale_jitter=0, shift_jitter=0, flip_probability=0))
     train = TrainConfig(steps=250, batch_size=4, workers=0, log_every=50, warmup_steps=20,
                         learning_rate=3e-3, progress=False)
+    # 10 boxes: the uncapped thresholds (the devkit's default would cap AP40 at 22.5 % here).
     every_box = EvaluationConfig(metrics=("bev",), overlaps=(0.5,), recall_sets=("AP40",),
-                                 difficulties=(Difficulty("all", 0.0, 3, 1.0),))
+                                 difficulties=(Difficulty("all", 0.0, 3, 1.0),),
+                                 recall_thresholds="uncapped")
 
     def bev_ap(run: Path) -> float:
         model, loaded = load_detector(run)

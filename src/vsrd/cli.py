@@ -40,8 +40,10 @@ def _command_types() -> list[Any]:
 
 
 def _command_name(argv: list[str]) -> str | None:
+    """The subcommand: the first argument that is no option, if it names a command."""
     names = {name for name, _, _ in COMMANDS}
-    return next((arg for arg in argv if arg in names), None)
+    first = next((arg for arg in argv if not arg.startswith("-")), None)
+    return first if first in names else None
 
 
 def fail(command: str | None, message: str) -> None:
