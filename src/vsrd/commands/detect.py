@@ -36,7 +36,6 @@ class Detect:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.checkpoint import load_detector
         from vsrd.detector.infer import detect_sequence, write_detections
-
         from vsrd.validation import ensure_output_folder
 
         sequences = [open_sequence(self.root, name) for name in self.sequences]  # checked first

@@ -82,7 +82,6 @@ class Train:
     def run(self) -> None:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.train import train_detector
-
         from vsrd.validation import check_training_inputs, ensure_output_folder
 
         detector, train = self.resolved()

@@ -54,7 +54,6 @@ class Visualize:
 
         from vsrd.data.folder import open_sequence
         from vsrd.report.build import ReportConfig, build_report
-
         from vsrd.validation import ensure_output_folder
 
         sequence = open_sequence(self.root, self.sequence)
