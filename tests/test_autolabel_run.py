@@ -112,18 +112,13 @@ def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys, monkeyp
     assert "cam0_to_world.txt" in capsys.readouterr().err
 
 
-def test_nan_pose_is_a_clear_error(root, tmp_path):
+def test_nan_pose_is_a_clear_error(root):
     poses = root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt"
     lines = poses.read_text().splitlines()
     lines[9] = "9 " + " ".join(["nan"] * 16)
     poses.write_text("\n".join(lines) + "\n")
-    try:
-        sequence = read_kitti360(root, scene.SEQUENCE)
-    except DataError as error:  # the reader may already refuse it
-        assert "cam0_to_world" in str(error) or "9" in str(error)
-        return
-    with pytest.raises(DataError, match="frame 9"):
-        label_sequence(sequence, tmp_path / "out", _config(), progress=False)
+    with pytest.raises(DataError, match=r"cam0_to_world\.txt:10: NaN or infinite pose \(frame 9\)"):
+        read_kitti360(root, scene.SEQUENCE)
 
 
 @pytest.fixture(scope="module")
