@@ -10,6 +10,7 @@ my_scene/
                        16-bit PNG, 0 = no instance, other values = instance ids consistent over
                        time (from any segmenter + tracker)
   classes.json         optional {"<id>": "Car", ...}; without it every id is a Car
+  instances.json       instead of instances/: COCO-style masks with track ids (vsrd.data.coco)
 ```
 
 Frame indices are the file stems' integers (any digit count).
@@ -70,7 +71,8 @@ def read_folder(path: str | Path, name: str | None = None) -> Sequence:
         raise DataError(f"sequence folder not found: {path}")
     intrinsics = read_intrinsics(path / "intrinsics.txt")
     poses = read_cam0_to_world(path / "poses.txt")
-    instance_paths = _frames_in(path / "instances", (".png",))
+    coco = _coco_instances(path)
+    instance_paths = _coco_frames(coco) if coco else _frames_in(path / "instances", (".png",))
     image_paths = _frames_in(path / "images", IMAGE_SUFFIXES)
     classes = _read_classes(path / "classes.json")
     usable = sorted(set(poses) & set(instance_paths))
@@ -85,9 +87,27 @@ def read_folder(path: str | Path, name: str | None = None) -> Sequence:
         path.name, len(frames), len(set(poses) - set(instance_paths)),
         len(set(instance_paths) - set(poses)),
     )
+    if coco is not None:
+        return Sequence(name or path.name, intrinsics, coco.image_size, frames, coco)
     with Image.open(frames[0].instance_path) as first:
         image_size = first.size
     return Sequence(name or path.name, intrinsics, image_size, frames, ClassTable(classes))
+
+
+def _coco_instances(path: Path):  # noqa: ANN202 - CocoInstances | None, imported lazily
+    """The folder's ``instances.json`` (COCO-style masks, :mod:`vsrd.data.coco`), if it has one."""
+    from vsrd.data.coco import COCO_FILE, read_coco_instances
+
+    if not (path / COCO_FILE).is_file():
+        return None
+    if (path / "instances").is_dir():
+        raise DataError(f"{path}: has both instances/ and {COCO_FILE}; keep one")
+    return read_coco_instances(path / COCO_FILE)
+
+
+def _coco_frames(coco) -> dict[int, Path]:  # noqa: ANN001 - CocoInstances
+    """Frame -> the frame's place in the COCO file (stands in for an instance PNG's path)."""
+    return {frame: coco.instance_path(frame) for frame in coco.frames}
 
 
 def _frames_in(directory: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
@@ -120,7 +140,8 @@ def open_sequence(root: str | Path, sequence: str | None = None) -> Sequence:
 
     root = Path(root)
     folder = root / sequence if sequence else root
-    if (folder / "poses.txt").is_file() and (folder / "instances").is_dir():
+    masks = (folder / "instances").is_dir() or (folder / "instances.json").is_file()
+    if (folder / "poses.txt").is_file() and masks:
         return read_folder(folder)
     if sequence is None:
         raise DataError(f"{root}: not a plain sequence folder, and no KITTI-360 sequence was named")

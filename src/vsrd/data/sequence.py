@@ -71,7 +71,11 @@ FALLBACK_FRAME_RATE = 10.0
 """Frames per second assumed where a sequence records no timestamps (KITTI-360's rate)."""
 
 InstanceDecoder = Callable[[np.ndarray], tuple[np.ndarray, dict[int, str]]]
-"""Turns a raw instance map into (ids (H, W) int64 with 0 = no instance, class name per id)."""
+"""Turns a raw instance map into (ids (H, W) int64 with 0 = no instance, class name per id).
+
+A decoder that also has ``decode_frame(instance_path, image_size) -> (ids, classes)`` makes the
+frame's map itself instead of reading a 16-bit PNG (the folder layout's ``instances.json``:
+:class:`vsrd.data.coco.CocoInstances`)."""
 
 
 @dataclass
@@ -166,8 +170,11 @@ def _open_image(path: Path) -> Image.Image:
 def _decoded_instances(
     path: Path, image_size: tuple[int, int], decode: InstanceDecoder
 ) -> tuple[np.ndarray, dict[int, str]]:
-    raw = read_instance_png(path, image_size)
-    ids, classes = decode(raw)
+    decode_frame = getattr(decode, "decode_frame", None)  # a decoder that rasterises (COCO)
+    if decode_frame is not None:
+        ids, classes = decode_frame(path, image_size)
+    else:
+        ids, classes = decode(read_instance_png(path, image_size))
     ids.setflags(write=False)
     return ids, classes
 
