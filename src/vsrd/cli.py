@@ -17,6 +17,8 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
     ("train", "vsrd.commands.train", "Train"),
     ("detect", "vsrd.commands.detect", "Detect"),
     ("visualize", "vsrd.commands.visualize", "Visualize"),
+    ("view", "vsrd.commands.view", "View"),
+    ("export", "vsrd.commands.export", "Export"),
 )
 """(subcommand, module, dataclass with a ``run()`` method)."""
 
