@@ -37,7 +37,7 @@ def test_torchrun_splits_targets_without_loss_or_duplicates(tiny_sequence, tmp_p
     completed = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc-per-node", "2",
          "-m", "vsrd", "autolabel", "--root", str(root), "--sequence", name, "--out", str(out),
-         "--preset", "quick", "--steps", "2", "--no-progress"],
+         "--no-progress", "quick", "--config.optim.steps", "2"],
         capture_output=True, text=True, timeout=600, env=environment,
     )
     assert completed.returncode == 0, completed.stderr[-3000:]

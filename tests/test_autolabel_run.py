@@ -93,18 +93,20 @@ def test_frame_range(root):
         parse_frames("5")
 
 
-def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys, monkeypatch):
-    import vsrd.autolabel.config as config_module
-
-    monkeypatch.setitem(config_module.PRESETS, "quick", _config)
+def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys):
     out = tmp_path / "cli"
+    # The preset subcommand with overrides of its fields: this scene's small-image thresholds.
+    config = ["quick", "--config.optim.steps", "3", "--config.targets.min-mask-area", "50",
+              "--config.targets.min-box-side", "8", "--config.targets.num-sources", "6"]
     main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
-          "--preset", "quick", "--steps", "3", "--shard", "1/2", "--no-progress"])
+          "--shard", "1/2", "--no-progress", *config])
     assert "0 targets labeled" in capsys.readouterr().out  # the only target has index 0
     main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
-          "--preset", "quick", "--steps", "3", "--frames", "0:20", "--no-progress"])
+          "--frames", "0:20", "--no-progress", *config])
     assert "1 targets labeled" in capsys.readouterr().out
-    assert json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())["steps"] == 3
+    record = json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())
+    assert record["steps"] == 3 and record["preset"] == "quick"
+    assert record["config"]["targets"]["num_sources"] == 6
     (root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt").unlink()
     with pytest.raises(SystemExit) as raised:
         main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out)])
@@ -140,7 +142,6 @@ def synthetic_root(tmp_path_factory):
 def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_path, monkeypatch):
     import shutil
 
-    import vsrd.autolabel.config as config_module
     import vsrd.data.kitti360 as kitti360
 
     root, name = synthetic_root
@@ -157,13 +158,10 @@ def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_pa
         raise AssertionError("labeling read 3D ground truth")
 
     monkeypatch.setattr(kitti360, "read_kitti360_ground_truth", refuse)
-    quick = lambda: dataclasses.replace(config_module.quick_preset().with_steps(2),  # noqa: E731
-                                        targets=dataclasses.replace(
-                                            config_module.quick_preset().targets, num_sources=2))
-    monkeypatch.setitem(config_module.PRESETS, "quick", quick)
     out = tmp_path / "out"
     main(["autolabel", "--root", str(copy), "--sequence", name, "--out", str(out),
-          "--preset", "quick", "--max-targets", "1", "--no-progress"])
+          "--max-targets", "1", "--no-progress",
+          "quick", "--config.optim.steps", "2", "--config.targets.num-sources", "2"])
     records = list((out / "targets" / name).glob("*.json"))
     assert len(records) == 1
     record = json.loads(records[0].read_text())

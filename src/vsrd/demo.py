@@ -7,6 +7,7 @@ masks, poses, intrinsics); ground truth is exported afterwards, for the evaluati
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from dataclasses import dataclass
@@ -63,8 +64,13 @@ def run_demo(
     device: str = "cpu",
     report: bool = True,
     synth_config=None,
+    config=None,
+    progress: bool = True,
 ) -> DemoResult:
     """Run the whole pipeline into ``out`` and return what it made.
+
+    ``config`` (an :class:`~vsrd.autolabel.config.AutolabelConfig`) replaces the named preset
+    when given; ``progress`` shows the progress bars.
 
     Reuses a scene already generated in ``out/data`` with the same configuration, and finished
     targets of an earlier run (labeling resumes).
@@ -80,18 +86,19 @@ def run_demo(
     synth_config = synth_config or DEFAULT_DEMO_CONFIG
     data = out / "data"
     name = synth_config.sequence_name
-    _generate_once(data, synth_config, generate_sequence)
+    _generate_once(data, dataclasses.replace(synth_config, progress=progress), generate_sequence)
 
     sequence = read_kitti360(data, name)
-    config = preset(preset_name)
+    config = config or preset(preset_name)
     labels_root = out / "autolabel"
     summary = label_sequence(
-        sequence, labels_root, config, device=device, max_targets=max_targets, spread=True
+        sequence, labels_root, config, device=device, max_targets=max_targets, spread=True,
+        progress=progress,
     )
     labels_dir = labels_root / "labels" / name
 
     gt_root = out / "ground_truth"
-    export_ground_truth(data, name, gt_root)
+    export_ground_truth(data, name, gt_root, progress=progress)
     evaluation = evaluate_labeled_frames(gt_root / name, labels_dir)
     evaluation_path = out / "evaluation.json"
     write_text_atomic(evaluation_path, json.dumps(evaluation, indent=1))

@@ -4,11 +4,24 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import tyro
+
+from vsrd.autolabel.config import PRESETS, AutolabelConfig, fast_preset
 from vsrd.data.sequence import DataError
+
+AutolabelPreset = tyro.extras.subcommand_type_from_defaults(
+    {name: make() for name, make in PRESETS.items()}, prefix_names=False,
+    descriptions={"fast": "the default: seconds per target",
+                  "paper": "the released code's values (hours per target on a CPU)",
+                  "quick": "tiny, for smoke runs"},
+)
+"""An :class:`~vsrd.autolabel.config.AutolabelConfig` on the command line: a preset chosen by a
+subcommand (``fast``, the default; ``paper``; ``quick``) whose every field can be overridden,
+e.g. ``vsrd autolabel --root R --out O quick --config.optim.steps 10``."""
 
 
 def parse_frames(text: str | None) -> tuple[int, int] | None:
@@ -61,8 +74,6 @@ class Autolabel:
     """Output folder: OUT/labels/SEQUENCE/<frame>.txt, OUT/targets/SEQUENCE/<frame>.json, OUT/config.json."""
     sequence: str | None = None
     """KITTI-360 sequence name, e.g. 2013_05_28_drive_0000_sync (not needed for a plain folder)."""
-    preset: Literal["fast", "paper", "quick"] = "fast"
-    """Configuration preset: fast (default; seconds per target), paper (the released code's values; hours per target on a CPU) or quick (tiny, for smoke runs)."""
     frames: str | None = None
     """Only use frames a <= index < b, written a:b (either side may be empty)."""
     device: Literal["cpu", "cuda"] = "cpu"
@@ -73,13 +84,14 @@ class Autolabel:
     """Label at most this many targets of this shard (the first ones; see --spread-targets)."""
     spread_targets: bool = False
     """With --max-targets: pick targets spread evenly over the sequence instead of the first ones."""
-    steps: int | None = None
-    """Override the preset's optimisation steps (the warm-up keeps its share)."""
     progress: bool = True
-    """Show a progress bar."""
+    """Show a progress bar (--no-progress: none)."""
+    config: AutolabelPreset = field(default_factory=fast_preset)  # type: ignore[valid-type]
+    """Labeling configuration: a preset subcommand (fast, paper, quick; default fast) whose fields
+    can all be overridden, e.g. `quick --config.optim.steps 10` (the preset name is given after
+    the options above)."""
 
     def run(self) -> None:
-        from vsrd.autolabel.config import preset
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
 
@@ -89,9 +101,7 @@ class Autolabel:
             device = resolve_device(self.device, dict(os.environ))
             if self.max_targets is not None and self.max_targets < 0:
                 raise ValueError("--max-targets must be >= 0")
-            config = preset(self.preset)
-            if self.steps is not None:
-                config = config.with_steps(self.steps)
+            config: AutolabelConfig = self.config
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
             summary = label_sequence(
                 sequence, self.out, config, device=device, shard=shard,

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
+
+from vsrd.autolabel.config import fast_preset
+from vsrd.commands.autolabel import AutolabelPreset
 
 
 @dataclass(frozen=True)
@@ -15,9 +18,6 @@ class Demo:
 
     out: Path = Path("vsrd-demo")
     """Output folder (scene, labels, ground truth, evaluation.json, report/). Reruns reuse it."""
-    preset: Literal["fast", "paper", "quick"] = "fast"
-    """Auto-labeling preset: fast (default), paper (the released code's values; hours on a CPU),
-    quick (a smoke test, not meant for label quality)."""
     max_targets: int | None = 6
     """Label at most this many target frames, spread over the scene (each labels its whole group of
     frames); None = all."""
@@ -25,14 +25,20 @@ class Demo:
     """Where to optimise."""
     report: bool = True
     """Write the HTML report."""
+    progress: bool = True
+    """Show progress bars (--no-progress: none)."""
+    config: AutolabelPreset = field(default_factory=fast_preset)  # type: ignore[valid-type]
+    """Auto-labeling configuration: a preset subcommand (fast, the default; paper: the released
+    code's values, hours on a CPU; quick: a smoke test, not meant for label quality) whose fields
+    can all be overridden, e.g. `quick --config.optim.steps 10` (after the options above)."""
 
     def run(self) -> None:
         from vsrd.demo import run_demo
 
         started = time.perf_counter()
         result = run_demo(
-            self.out, preset_name=self.preset, max_targets=self.max_targets,
-            device=self.device, report=self.report,
+            self.out, preset_name=self.config.preset, max_targets=self.max_targets,
+            device=self.device, report=self.report, config=self.config, progress=self.progress,
         )
         minutes = (time.perf_counter() - started) / 60
         print(f"\nScene:        {result.data}")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -32,12 +32,12 @@ class Evaluate:
     objects: Literal["all", "static", "moving"] = "all"
     """Evaluate only static or only moving GT (flags from moving.json beside the GT files); the
     other kind is ignored (matched predictions are neither true nor false positives)."""
-    metric_set: Literal["all", "r40", "r11"] = "all"
-    """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
+    config: EvaluationConfig = field(default_factory=EvaluationConfig)
+    """The protocol (class, overlaps, difficulties, recall sets; default KITTI's), e.g.
+    `--config.recall-sets AP40` for R40 only."""
 
     def run(self) -> None:
-        recall_sets = {"all": ("AP40", "AP11"), "r40": ("AP40",), "r11": ("AP11",)}
-        config = replace(EvaluationConfig(), recall_sets=recall_sets[self.metric_set])
+        config = self.config
         results = evaluate_directories(
             self.gt,
             self.pred,

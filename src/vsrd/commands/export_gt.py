@@ -18,9 +18,11 @@ class ExportGt:
     """Sequence name, e.g. 2013_05_28_drive_0000_sync."""
     out: Path
     """Output folder; labels go to OUT/SEQUENCE/<frame>.txt, moving flags to OUT/SEQUENCE/moving.json."""
+    progress: bool = True
+    """Show a progress bar (--no-progress: none)."""
 
     def run(self) -> None:
-        summary = export_ground_truth(self.root, self.sequence, self.out)
+        summary = export_ground_truth(self.root, self.sequence, self.out, progress=self.progress)
         print(
             f"wrote {summary.boxes} boxes in {summary.frames} frames to {summary.directory}"
             + (f" ({summary.masks_without_box} car masks without a 3D box left out)"

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
 
 from vsrd.data.sequence import DataError
+from vsrd.report.build import ReportConfig
 
 log = logging.getLogger(__name__)
 
@@ -37,30 +37,20 @@ class Visualize:
     max_targets: int | None = None
     """Show at most this many targets, spread evenly over the sequence; None shows all."""
 
-    mask_downsample: int = 4
-    """Rendered masks cast one ray per block of this many pixels squared."""
-
-    mask_renderer: Literal["cuboids", "scene"] = "cuboids"
-    """Rendered masks: exact cuboid silhouettes (fast) or the auto-labeler's NeuS renderer on the record's cuboids (soft, paper style; slow on CPU)."""
-
-    animation: bool = True
-    """Write an animated overview (WebP) of the labelled frames with their boxes."""
-
     ground_truth: bool = True
     """Draw KITTI-360 ground-truth boxes when the 3D box file exists (for viewing only)."""
 
-    def run(self) -> None:
-        from dataclasses import replace
+    config: ReportConfig = field(default_factory=ReportConfig)
+    """Report settings, e.g. `--config.masks.downsample 8` (coarser rendered masks),
+    `--config.mask-renderer scene` (the auto-labeler's NeuS renderer: soft, slow on CPU),
+    `--config.animation.no-enabled` (no animated overview)."""
 
+    def run(self) -> None:
         from vsrd.data.folder import open_sequence
-        from vsrd.report.build import ReportConfig, build_report
+        from vsrd.report.build import build_report
 
         sequence = open_sequence(self.root, self.sequence)
         ground_truth = self._ground_truth(sequence.name)
-        config = ReportConfig()
-        config = replace(config, masks=replace(config.masks, downsample=self.mask_downsample),
-                         mask_renderer=self.mask_renderer,
-                         animation=replace(config.animation, enabled=self.animation))
         page = build_report(
             sequence,
             self.labels,
@@ -70,7 +60,7 @@ class Visualize:
             ground_truth_poses=self._true_poses(sequence.name) if ground_truth is not None else None,
             evaluation=self.evaluation,
             max_targets=self.max_targets,
-            config=config,
+            config=self.config,
         )
         print(page)
 

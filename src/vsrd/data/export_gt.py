@@ -64,7 +64,9 @@ def frame_ground_truth(
     return labels, moving, unmatched
 
 
-def export_ground_truth(root: str | Path, sequence_name: str, out: str | Path) -> ExportSummary:
+def export_ground_truth(
+    root: str | Path, sequence_name: str, out: str | Path, progress: bool = True
+) -> ExportSummary:
     """Write ``<out>/<sequence>/<frame:010d>.txt`` for every frame and ``moving.json``."""
     sequence = read_kitti360(root, sequence_name)
     ground_truth = read_kitti360_ground_truth(root, sequence_name)
@@ -72,7 +74,8 @@ def export_ground_truth(root: str | Path, sequence_name: str, out: str | Path) -
     directory = Path(out) / sequence_name
     moving_flags: dict[str, list[int]] = {}
     total_boxes = total_unmatched = 0
-    for frame in tqdm(sequence.frame_indices, desc=f"export-gt {sequence_name}", unit="frame"):
+    for frame in tqdm(sequence.frame_indices, desc=f"export-gt {sequence_name}", unit="frame",
+                      disable=not progress):
         pose = true_poses.get(frame, sequence.frame(frame).cam_to_world)
         labels, moving, unmatched = frame_ground_truth(sequence, ground_truth, frame, pose)
         stem = f"{frame:010d}"
