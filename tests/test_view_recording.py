@@ -49,7 +49,7 @@ def recording(tmp_path_factory):
             kitti_object_from_box(*scene.car_in_camera(car, frame), (0, 0, 1, 1)) for car in scene.CARS])
     path = tmp / "scene.rrd"
     main(["view", "--root", str(root), "--sequence", scene.SEQUENCE, "--labels", str(out),
-          "--ground-truth", str(tmp / "gt"), "--out", str(path), "--downsample", "2"])
+          "--ground-truth", str(tmp / "gt"), "--out", str(path), "--downsample", "2", "--no-progress"])
     record = json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())
     return read_columns(path), record
 

@@ -31,6 +31,8 @@ class View:
     """Keep every k-th pixel of images and masks (smaller files)."""
     jpeg_quality: int | None = 85
     """JPEG quality of the stored images; None stores them uncompressed."""
+    progress: bool = True
+    """Show a progress bar (--no-progress: none)."""
 
     def run(self) -> None:
         from vsrd.autolabel.run import restrict_frames
@@ -52,7 +54,8 @@ class View:
                 nested = self.ground_truth / sequence.name
                 truth = nested if nested.is_dir() else self.ground_truth
             summary = write_recording(sequence, self.out, labels_dir, records, truth,
-                                      downsample=self.downsample, jpeg_quality=self.jpeg_quality)
+                                      downsample=self.downsample, jpeg_quality=self.jpeg_quality,
+                                      progress=self.progress)
         except (DataError, ValueError) as error:
             print(f"vsrd view: error: {error}", file=sys.stderr)
             raise SystemExit(2) from None

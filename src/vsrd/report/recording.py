@@ -99,6 +99,7 @@ def write_recording(
     ground_truth_dir: Path | None = None,
     downsample: int = 1,
     jpeg_quality: int | None = 85,
+    progress: bool = False,
 ) -> RecordingSummary:
     """Write the recording of ``sequence`` to ``path`` (see the module docstring for entities).
 
@@ -108,7 +109,10 @@ def write_recording(
         ground_truth_dir: ground-truth KITTI labels ``<frame>.txt``, drawn for viewing only.
         downsample: keep every k-th pixel of images and masks (the pinhole is scaled to match).
         jpeg_quality: JPEG quality of the images; None stores them raw.
+        progress: show a progress bar over the frames.
     """
+    from tqdm import tqdm
+
     try:
         import rerun as rr
     except ImportError:
@@ -133,7 +137,7 @@ def write_recording(
                                                   len(range(0, height, downsample))],
         camera_xyz=rr.ViewCoordinates.RDF), static=True)
     label_boxes = truth_boxes = 0
-    for frame in sequence.frames:
+    for frame in tqdm(sequence.frames, desc=f"view {sequence.name}", unit="frame", disable=not progress):
         stream.set_time("frame", sequence=frame.index)
         stream.set_time("time", duration=sequence.timestamp(frame.index))
         pose = frame.cam_to_world
