@@ -111,7 +111,7 @@ def test_fast_is_the_default_preset_and_paper_is_unchanged():
 
     from pathlib import Path
 
-    assert Autolabel(root=Path("r"), out=Path("o")).preset == "fast"
+    assert Autolabel(root=Path("r"), out=Path("o")).config.preset == "fast"
     fast = preset("fast")
     assert fast.preset == "fast" and fast.fast is not None
     # The paper preset keeps the released code's values and its own loop.

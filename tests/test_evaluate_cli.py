@@ -81,7 +81,8 @@ def test_min_frame_confidence_drops_frames_without_predictions(folders):
 def test_metric_set_selects_recall_sampling(folders, tmp_path):
     gt, pred = folders
     out = tmp_path / "r11.json"
-    main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out), "--config.recall-sets", "AP11"])
+    main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out),
+          "--config.recall-sets", "AP11"])
     assert set(json.loads(out.read_text())["Car"]) == {"AP11"}
 
 

@@ -17,7 +17,6 @@ frame (x right, y down, z forward, metres), which is vsrd's camera frame. Field 
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -186,14 +185,9 @@ def export_labels(sequence, label_dir: Path, path: Path, relative_to: Path | Non
     images = []
     for label_file in label_files:
         frame = sequence.frame(int(label_file.stem))
-        image_path = Path(frame.image_path)
-        if relative_to is not None:
-            try:
-                image_path = Path(os.path.relpath(image_path.resolve(), Path(relative_to).resolve()))
-            except ValueError:
-                pass
-            if str(image_path).startswith(".."):
-                image_path = Path(frame.image_path).resolve()
+        image_path = Path(frame.image_path).resolve()
+        if relative_to is not None and image_path.is_relative_to(Path(relative_to).resolve()):
+            image_path = image_path.relative_to(Path(relative_to).resolve())
         images.append(ExportImage(sequence.name, frame.index, str(image_path), sequence.intrinsics,
                                   width, height, read_kitti_labels(label_file)))
     return write_omni3d(path, images, sequence.name)

@@ -53,7 +53,8 @@ class Frame:
     Attributes:
         index: frame number in the sequence.
         image_path: RGB image.
-        instance_path: instance map (16-bit PNG).
+        instance_path: instance map (16-bit PNG), or where the sequence's decoder finds the
+            frame's masks (the folder layout's ``instances.json/<frame:010d>``).
         cam_to_world: (4, 4) float64, camera (rectified cam0) to world, metres.
         timestamp: capture time in seconds where the source records it (KITTI-360
             ``timestamps.txt``, the folder layout's optional timestamps file), else None; use
