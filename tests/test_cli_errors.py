@@ -254,7 +254,7 @@ def test_autolabel_sequence_without_cars_is_an_error_and_leaves_no_config(root, 
         Image.fromarray(np.full((fixture.HEIGHT, fixture.WIDTH), 7000, dtype=np.uint16)).save(path)
     out = tmp_path / "out"
     line = error_line(capsys, "autolabel", "--root", str(root), "--sequence", SEQUENCE, "--out", str(out),
-                      "--preset", "quick", "--no-progress")
+                      "--no-progress", "quick")
     assert f"{SEQUENCE}: no car instance to label in any of its 5 frames" in line
     assert not (out / "config.json").exists() and not (out / "run.json").exists()
 
@@ -274,12 +274,12 @@ def test_autolabel_refuses_to_resume_another_configuration(root, capsys, tmp_pat
     out = tmp_path / "out"
     record = fake_finished_run(out, preset("fast").to_dict(), None)
     line = error_line(capsys, "autolabel", "--root", str(root), "--sequence", SEQUENCE, "--out", str(out),
-                      "--preset", "quick", "--no-progress")
+                      "--no-progress", "quick")
     assert f"{out / 'config.json'}: the output folder holds a run with another configuration" in line
     assert "--overwrite" in line and record.is_file()
     # --overwrite starts afresh: the earlier outputs are gone, the new config.json is written.
     main(["autolabel", "--root", str(root), "--sequence", SEQUENCE, "--out", str(out),
-          "--preset", "quick", "--max-targets", "0", "--no-progress", "--overwrite"])
+          "--max-targets", "0", "--no-progress", "--overwrite", "quick"])
     assert not record.exists()
     assert json.loads((out / "config.json").read_text()) == json.loads(json.dumps(preset("quick").to_dict()))
 
@@ -290,10 +290,10 @@ def test_autolabel_refuses_to_resume_another_frame_range(root, capsys, tmp_path)
     out = tmp_path / "out"
     fake_finished_run(out, json.loads(json.dumps(preset("quick").to_dict())), "3:9")
     line = error_line(capsys, "autolabel", "--root", str(root), "--sequence", SEQUENCE, "--out", str(out),
-                      "--preset", "quick", "--frames", "0:5", "--no-progress")
+                      "--frames", "0:5", "--no-progress", "quick")
     assert f"{SEQUENCE} was labelled here with --frames 3:9, not 0:5" in line
     line = error_line(capsys, "autolabel", "--root", str(root), "--sequence", SEQUENCE, "--out", str(out),
-                      "--preset", "quick", "--no-progress", "--steps", "7")
+                      "--no-progress", "quick", "--config.optim.steps", "7")
     assert "another configuration" in line
 
 
@@ -322,7 +322,7 @@ def test_output_below_a_regular_file_in_the_other_commands(root, capsys, tmp_pat
     labels = tmp_path / "labels"
     write_kitti_labels(labels / SEQUENCE / "0000000002.txt", [car(0, score=0.9)])
     args = {
-        "autolabel": ["--root", str(root), "--sequence", SEQUENCE, "--out", str(out), "--preset", "quick"],
+        "autolabel": ["--root", str(root), "--sequence", SEQUENCE, "--out", str(out), "quick"],
         "train": ["--root", str(root), "--sequences", SEQUENCE, "--labels", str(labels), "--out", str(out)],
         "detect": ["--ckpt", str(tmp_path / "missing.pt"), "--root", str(root), "--sequences", SEQUENCE,
                    "--out", str(out)],

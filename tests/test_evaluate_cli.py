@@ -59,14 +59,14 @@ def test_cli_prints_a_table_and_writes_json_of_the_documented_shape(folders, tmp
     assert data["Car"]["AP40"]["3d"]["0.7"]["easy"] == 0.0
     assert data["Car"]["AP11"]["bev"]["0.5"]["hard"] == pytest.approx(100 / 11)
     assert len(data["warnings"]) == 3 and "only 3 counted" in data["warnings"][0]
-    assert "WARNING" in printed and "--recall-thresholds uncapped" in printed
+    assert "WARNING" in printed and "--config.recall-thresholds uncapped" in printed
 
 
 def test_uncapped_option_gives_the_small_set_variant_without_warning(folders, tmp_path, capsys):
     gt, pred = folders
     out = tmp_path / "ap.json"
     main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out),
-          "--recall-thresholds", "uncapped"])
+          "--config.recall-thresholds", "uncapped"])
     assert "WARNING" not in capsys.readouterr().out
     data = json.loads(out.read_text())
     # Steps k need ceil(3k/40) TPs: k 0..13 reachable with precision 1, the rest 0.
@@ -99,7 +99,8 @@ def test_min_frame_confidence_drops_frames_without_predictions(folders):
 def test_metric_set_selects_recall_sampling(folders, tmp_path):
     gt, pred = folders
     out = tmp_path / "r11.json"
-    main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out), "--metric-set", "r11"])
+    main(["evaluate", "--gt", str(gt), "--pred", str(pred), "--json", str(out),
+          "--config.recall-sets", "AP11"])
     assert set(json.loads(out.read_text())["Car"]) == {"AP11"}
 
 

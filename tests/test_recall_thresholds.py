@@ -61,7 +61,7 @@ def test_devkit_default_caps_perfect_detections_of_a_small_set(count, ap40, ap11
     assert result.ap["AP11"]["bev"]["0.5"]["hard"] == pytest.approx(100 * ap11)
     if count <= 40:
         assert len(result.warnings) == 3
-        assert f"only {count} counted" in caplog.text and "--recall-thresholds uncapped" in caplog.text
+        assert f"only {count} counted" in caplog.text and "--config.recall-thresholds uncapped" in caplog.text
     else:
         assert result.warnings == () and "counted" not in caplog.text
     uncapped = evaluate_frames(gt, pred, config=EvaluationConfig(recall_thresholds="uncapped"))
@@ -72,4 +72,4 @@ def test_devkit_default_caps_perfect_detections_of_a_small_set(count, ap40, ap11
 def test_small_set_warning_names_the_option_and_is_silent_otherwise():
     assert small_set_warning("easy", 0) is None and small_set_warning("easy", 41) is None
     assert small_set_warning("easy", 40) is not None
-    assert "--recall-thresholds uncapped" in small_set_warning("hard", 12)
+    assert "--config.recall-thresholds uncapped" in small_set_warning("hard", 12)

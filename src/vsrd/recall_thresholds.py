@@ -107,6 +107,6 @@ def small_set_warning(difficulty: str, counted_gt: int, recall_steps: int = 40) 
     return (
         f"{difficulty}: only {counted_gt} counted ground-truth boxes (fewer than 41); the KITTI "
         f"devkit's threshold walk caps AP40 at {cap:.1f} % here even for perfect detections (the "
-        "default, as in papers); --recall-thresholds uncapped gives the uncapped variant (not "
+        "default, as in papers); --config.recall-thresholds uncapped gives the uncapped variant (not "
         "comparable with papers)"
     )

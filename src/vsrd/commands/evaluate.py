@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
@@ -32,21 +32,13 @@ class Evaluate:
     objects: Literal["all", "static", "moving"] = "all"
     """Evaluate only static or only moving GT (flags from moving.json beside the GT files); the
     other kind is ignored (matched predictions are neither true nor false positives)."""
-    metric_set: Literal["all", "r40", "r11"] = "all"
-    """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
-    recall_thresholds: Literal["devkit", "uncapped"] = "devkit"
-    """``devkit``: the official KITTI devkit's score thresholds (comparable with papers; AP is
-    capped at (n - 1)/40 when only n <= 40 ground-truth boxes count, and a warning says so).
-    ``uncapped``: the highest score reaching each recall step, so perfect detections give 100
-    for any n (not comparable with papers)."""
+    config: EvaluationConfig = field(default_factory=EvaluationConfig)
+    """The protocol (class, overlaps, difficulties, recall sets, recall thresholds; default the
+    KITTI devkit's), e.g. `--config.recall-sets AP40` for R40 only,
+    `--config.recall-thresholds uncapped` for the variant without the small-set cap."""
 
     def run(self) -> None:
-        recall_sets = {"all": ("AP40", "AP11"), "r40": ("AP40",), "r11": ("AP11",)}
-        config = replace(
-            EvaluationConfig(),
-            recall_sets=recall_sets[self.metric_set],
-            recall_thresholds=self.recall_thresholds,
-        )
+        config = self.config
         if self.json is not None:
             from vsrd.validation import ensure_output_folder
 
