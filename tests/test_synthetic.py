@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import torch
 import trimesh.ray.ray_pyembree
 
 from vsrd.conventions import KITTI360_CAR_KITTI_ID
@@ -23,8 +22,8 @@ from vsrd.data.synthetic import (
     generate_sequence,
     make_scene,
 )
-from vsrd.data.synthetic_scene import BODY_TYPES, make_car_shape
-from vsrd.geometry import box_corners, projected_box_2d
+from vsrd.data.synthetic_cars import BODY_TYPES, make_car_shape
+from synthetic_helpers import projected_gt_boxes
 
 SMALL = SynthConfig(seed=3, frames=14, parked_cars=10, moving_cars=2, half_resolution=True, progress=False)
 
@@ -40,21 +39,6 @@ def small(tmp_path_factory) -> Path:
 def _read_poses(path: Path) -> dict[int, np.ndarray]:
     rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
     return {int(row[0]): np.array([float(v) for v in row[1:]]) for row in rows}
-
-
-def _projected_gt_boxes(sequence, ground_truth, frame: int) -> dict[int, np.ndarray]:
-    """Projected (x1, y1, x2, y2) of every GT box at a frame, through vsrd.geometry."""
-    result = {}
-    pose = sequence.frame(frame).cam_to_world
-    intrinsics = torch.tensor(sequence.intrinsics)
-    for box in ground_truth.in_camera(frame, pose):
-        corners = box_corners(
-            torch.tensor(box.centre), torch.tensor(box.size_lhw), torch.tensor(box.yaw, dtype=torch.float64)
-        )
-        projected, valid = projected_box_2d(corners, intrinsics, sequence.image_size)
-        if bool(valid):
-            result[box.instance_id] = projected.numpy()
-    return result
 
 
 def test_layout_round_trips_through_the_reader(small: Path) -> None:
@@ -128,7 +112,7 @@ def test_every_car_mask_pixel_lies_inside_its_projected_gt_box(small: Path) -> N
     ground_truth = read_kitti360_ground_truth(small, SMALL.sequence_name)
     checked = 0
     for frame in sequence.frame_indices:
-        boxes = _projected_gt_boxes(sequence, ground_truth, frame)
+        boxes = projected_gt_boxes(sequence, ground_truth, frame)
         for instance_id, instance in sequence.instances(frame).items():
             assert instance_id in boxes, f"frame {frame}: instance {instance_id} has no GT box in view"
             rows, cols = np.nonzero(instance.mask)
@@ -152,7 +136,7 @@ def test_unoccluded_untruncated_cars_mask_box_matches_projected_gt_box(small: Pa
     for frame in sequence.frame_indices:
         ids, _ = sequence.instance_ids(frame)
         visibility = renderer.visibility(frame, sequence.frame(frame).cam_to_world, ids)
-        boxes = _projected_gt_boxes(sequence, ground_truth, frame)
+        boxes = projected_gt_boxes(sequence, ground_truth, frame)
         for instance_id, instance in sequence.instances(frame).items():
             seen = visibility[instance_id]
             if seen.occlusion > 0 or seen.truncation > 0 or instance.area < 100:

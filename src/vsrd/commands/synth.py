@@ -5,67 +5,50 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Annotated, Literal
 
-from vsrd.data.synthetic import DEFAULT_DEMO_CONFIG, SynthConfig, generate_sequence
+import tyro
+
+from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic_config import scene_preset
+
+
+def overlay(preset: object, given: object, plain: object) -> object:
+    """``given`` where it differs from ``plain`` (the user set it), else ``preset``; field by
+    field, nested dataclasses included. All three are instances of one dataclass."""
+    changes = {}
+    for item in dataclasses.fields(given):
+        value, default = getattr(given, item.name), getattr(plain, item.name)
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            changes[item.name] = overlay(getattr(preset, item.name), value, default)
+        elif value == default:
+            changes[item.name] = getattr(preset, item.name)
+    return dataclasses.replace(given, **changes)
 
 
 @dataclass(frozen=True)
 class Synth:
     """Generate a street drive (parked and moving cars, poles, trees, walls) as a KITTI-360 sequence:
-    calibration, poses (cam0_to_world.txt, noisy if asked; cam0_to_world_true.txt, clean), RGB
-    images, 16-bit instance maps and the 3D box XML (ground truth for evaluation only)."""
+    calibration, poses (cam0_to_world.txt, noisy if asked; cam0_to_world_true.txt, clean), timestamps
+    (10 Hz), RGB images, 16-bit instance maps and the 3D box XML (ground truth for evaluation only)."""
 
     root: Path
     """Dataset root to write (KITTI-360 layout); existing files of the same sequence are replaced."""
-    sequence: int = 0
-    """Sequence number: writes 2013_05_28_drive_{sequence:04d}_sync."""
-    seed: int = 0
-    """Random seed; the same options give byte-identical files."""
-    frames: int = 60
-    """Number of frames (about 1 m of driving per frame)."""
-    parked_cars: int = 16
-    """Cars parked along both sides of the road."""
-    moving_cars: int = 2
-    """Moving cars, alternating oncoming and ahead."""
-    half_resolution: bool = False
-    """Render 704x188 instead of 1408x376."""
-    pose_noise_translation: float = 0.0
-    """Std (m, per axis) of the noise on the poses written to cam0_to_world.txt."""
-    pose_noise_rotation: float = 0.0
-    """Std (degrees, per rotation-vector axis) of the pose noise."""
-    mask_morphology_px: int = 0
-    """Erode or dilate each car mask by a random radius in [-k, k] pixels."""
-    mask_blur_px: float = 0.0
-    """Blur (Gaussian sigma, pixels) and re-threshold each car mask."""
-    mask_min_area_px: int = 0
-    """Drop car masks smaller than this many pixels."""
-    mask_drop_probability: float = 0.0
-    """Drop each car mask of each frame with this probability."""
-    demo: bool = False
-    """Write the embedded demo scene (vsrd.data.synthetic.DEFAULT_DEMO_CONFIG) instead; only
-    --root and --sequence apply then."""
+    preset: Literal["none", "moving", "demo"] = "none"
+    """Scene preset: none (the options below), moving (varied traffic: 7 moving cars, 14 parked) or demo (the embedded scene of vsrd demo). Options you give override the preset where they differ from their listed default."""
+    config: Annotated[SynthConfig, tyro.conf.arg(name="")] = SynthConfig()
+    """What to generate."""
 
-    def config(self) -> SynthConfig:
-        """The :class:`vsrd.data.synthetic.SynthConfig` these options describe."""
-        if self.demo:
-            return dataclasses.replace(DEFAULT_DEMO_CONFIG, sequence_number=self.sequence)
-        return SynthConfig(
-            seed=self.seed,
-            sequence_number=self.sequence,
-            frames=self.frames,
-            parked_cars=self.parked_cars,
-            moving_cars=self.moving_cars,
-            half_resolution=self.half_resolution,
-            pose_noise_translation=float(self.pose_noise_translation),
-            pose_noise_rotation=float(self.pose_noise_rotation),
-            mask_morphology_px=self.mask_morphology_px,
-            mask_blur_px=float(self.mask_blur_px),
-            mask_min_area_px=self.mask_min_area_px,
-            mask_drop_probability=float(self.mask_drop_probability),
-        )
+    def resolved(self) -> SynthConfig:
+        """The :class:`vsrd.data.synthetic.SynthConfig` the presets and options describe."""
+        plain = SynthConfig()
+        base = scene_preset(plain, self.preset)
+        resolved = overlay(base, self.config, plain)
+        assert isinstance(resolved, SynthConfig)
+        return resolved
 
     def run(self) -> None:
-        summary = generate_sequence(self.root, self.config())
+        summary = generate_sequence(self.root, self.resolved())
         print(
             f"{summary.sequence}: {summary.frames} frames, {summary.cars} cars "
             f"({summary.moving_cars} moving) in {summary.seconds:.1f} s -> {summary.root}"

@@ -29,6 +29,7 @@ from vsrd.data.synthetic_files import (
     _write_png,
     boxes_xml,
     config_json,
+    traffic_json,
     visibility_json,
     write_calibration,
     write_poses,
@@ -67,13 +68,14 @@ class SynthSummary:
 
 # Stream ids: one random stream per purpose (and per frame), so e.g. mask noise does not change
 # the scene and frames can be rendered in any order.
-_SCENE_STREAM, _POSE_STREAM, _MASK_STREAM, _PIXEL_STREAM = 0, 1, 2, 3
+_SCENE_STREAM, _POSE_STREAM, _MASK_STREAM, _PIXEL_STREAM, _TRAFFIC_STREAM = 0, 1, 2, 3, 4
 
 
 def make_scene(config: SynthConfig) -> Scene:
     """The scene a config describes (deterministic in ``config.seed``)."""
     return build_scene(config.scene, config.frames, config.parked_cars, config.moving_cars,
-                       np.random.default_rng([config.seed, _SCENE_STREAM]))
+                       np.random.default_rng([config.seed, _SCENE_STREAM]), config.traffic,
+                       np.random.default_rng([config.seed, _TRAFFIC_STREAM]))
 
 
 def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> SynthSummary:
@@ -124,6 +126,7 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
             progress.update()
     write_text_atomic(root / "data_3d_bboxes" / "train" / f"{sequence}.xml", boxes_xml(scene.cars, config.frames))
     write_text_atomic(root / "synthetic" / sequence / "config.json", config_json(config))
+    write_text_atomic(root / "synthetic" / sequence / "traffic.json", traffic_json(scene.cars))
     if config.write_visibility:
         write_text_atomic(root / "synthetic" / sequence / "visibility.json", visibility_json(visibility))
     moving = sum(car.moving for car in scene.cars)

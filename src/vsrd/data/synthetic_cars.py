@@ -136,12 +136,15 @@ class Car:
         poses: (F, 4, 4) box-to-world transform per frame (one repeated pose if parked); the box
             frame's origin is the tight box's centre.
         moving: whether it moves.
+        motion: for a moving car, what its behaviour claims (``behaviour``, ``speed_mps``,
+            ``yaw_rate_rps``, ...; see :mod:`vsrd.data.synthetic_traffic`), else None.
     """
 
     instance_id: int
     shape: CarShape
     poses: np.ndarray
     moving: bool
+    motion: dict | None = None
 
     @property
     def value(self) -> int:

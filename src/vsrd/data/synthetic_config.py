@@ -6,9 +6,11 @@ centres at integer coordinates.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields, replace
+from typing import Annotated, Literal
 
 import numpy as np
+import tyro
 
 from vsrd.data.synthetic_road import CAMERA_IN_VEHICLE, rigid
 from vsrd.data.synthetic_scene import SceneConfig
@@ -44,14 +46,16 @@ class SynthConfig:
 
     seed: int = 0
     """Random seed; the same config gives byte-identical files."""
-    sequence_number: int = 0
+    sequence_number: Annotated[int, tyro.conf.arg(aliases=("--sequence",))] = 0
     """Sequence number: the sequence is named ``2013_05_28_drive_{number:04d}_sync``."""
     frames: int = 60
     """Number of frames (the ego camera drives about 1 m per frame)."""
     parked_cars: int = 16
     """Cars parked along both sides of the road."""
     moving_cars: int = 2
-    """Moving cars, alternating oncoming (left lane) and ahead (ego lane)."""
+    """Moving cars (see --traffic)."""
+    traffic: Literal["alternating", "varied"] = "alternating"
+    """How moving cars behave. alternating: oncoming (left lane) and ahead (ego lane) in turn (the original scene). varied: car by car ahead at the ego's speed, stopping (oncoming, brakes to 0), oncoming slow (2-5 m/s), crossing the street at a junction ahead, turning right from the side road into the oncoming lane, oncoming fast (12-15 m/s) and medium (6-11 m/s), no two cars overlapping in any frame (needs about 30 frames or more). Each moving car's claimed motion goes to synthetic/<seq>/traffic.json."""
     half_resolution: bool = False
     """Render 704x188 with halved intrinsics instead of KITTI-360's 1408x376."""
     pose_noise_translation: float = 0.0
@@ -106,9 +110,24 @@ class SynthConfig:
         return f"2013_05_28_drive_{self.sequence_number:04d}_sync"
 
 
+MOVING_PRESET = {"traffic": "varied", "moving_cars": 7, "parked_cars": 14}
+"""``vsrd synth --preset moving``: seven moving cars of varied behaviour (see ``traffic``; needs
+about 30 frames or more to fit them all without collisions)."""
+
 DEFAULT_DEMO_CONFIG = SynthConfig(seed=7, frames=48, parked_cars=12, moving_cars=2)
 """The embedded scene of ``vsrd demo``: 48 frames at full resolution, cars on both sides, one
 oncoming car and one ahead."""
+
+SCENE_PRESETS = {"none": {}, "moving": MOVING_PRESET,
+                 "demo": {f.name: getattr(DEFAULT_DEMO_CONFIG, f.name) for f in fields(SynthConfig)}}
+"""``vsrd synth --preset``: field values each preset sets."""
+
+
+def scene_preset(config: SynthConfig, name: str) -> SynthConfig:
+    """``config`` with the fields of scene preset ``name`` (:data:`SCENE_PRESETS`) set."""
+    if name not in SCENE_PRESETS:
+        raise ValueError(f"unknown scene preset {name!r}: expected one of {sorted(SCENE_PRESETS)}")
+    return replace(config, **SCENE_PRESETS[name])
 
 
 def intrinsics(config: SynthConfig) -> tuple[np.ndarray, tuple[int, int]]:

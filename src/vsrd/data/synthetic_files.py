@@ -130,6 +130,17 @@ def visibility_json(visibility: dict[int, dict[int, CarVisibility]]) -> str:
     return json.dumps(document, indent=1) + "\n"
 
 
+def traffic_json(cars: list[Car]) -> str:
+    """``{"<instance-map value>": {"behaviour": ..., "speed_mps": ..., "yaw_rate_rps": ..., ...}}``
+    of the moving cars: what each behaviour claims (ground truth, for benchmarks and tests)."""
+    document = {
+        str(car.value): {key: round(value, 6) if isinstance(value, float) else value
+                         for key, value in sorted((car.motion or {}).items())}
+        for car in cars if car.moving
+    }
+    return json.dumps(document, indent=1) + "\n"
+
+
 _RUNTIME_FIELDS = ("progress", "workers")
 """Config fields that do not change the output; left out of the saved config so it stays byte-stable."""
 

@@ -34,16 +34,31 @@ class Footprint:
         )
 
 
+SIDE_ROAD_MARGIN = 1.0
+"""Props and buildings keep this distance (m) from a side road's edges."""
 
-def scenery(road: Road, config: SceneConfig, rng: np.random.Generator, cars: list[Footprint], start: float, end: float) -> list[Part]:
-    """Poles, trees, buildings and walls along both sides, kept off the parked cars."""
+
+def scenery(
+    road: Road, config: SceneConfig, rng: np.random.Generator, cars: list[Footprint], start: float, end: float,
+    keep_clear: tuple[float, float] | None = None,
+) -> list[Part]:
+    """Poles, trees, buildings and walls along both sides, kept off the parked cars and off the
+    ``keep_clear`` arc-length interval (a side road, both sides, any lateral offset)."""
     parts: list[Part] = []
+    if keep_clear is not None:
+        low, high = keep_clear[0] - SIDE_ROAD_MARGIN, keep_clear[1] + SIDE_ROAD_MARGIN
+        cars = [*cars, Footprint(low, high, -1e6, 1e6)]
     for side in (-1, 1):
         parts += _along(rng, start, end, config.pole_spacing, lambda s: _pole(road, config, rng, side, s, cars))
         parts += _along(rng, start, end, config.tree_spacing, lambda s: _tree(road, config, rng, side, s, cars))
         s = start
         while s < end:
             length = uniform(rng, config.building_length)
+            if keep_clear is not None and s < high and s + length > low:
+                if s < low:  # a shorter building up to the side road
+                    parts += _building(road, config, rng, side, s, low - s)
+                s = high
+                continue
             parts += _building(road, config, rng, side, s, length)
             s += length + (uniform(rng, config.building_gap) if rng.uniform() < config.building_gap_probability else 0.0)
     return parts

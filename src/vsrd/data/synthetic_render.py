@@ -259,8 +259,11 @@ class Renderer:
         points = origin[None, :2] + ground_distance[ground, None] * directions[ground, :2]
         s, d = self.scene.road.to_road(points)
         lateral = np.abs(d)
+        on_road = lateral < scene_config.kerb
+        if self.scene.junction is not None:  # the side road's surface
+            on_road |= np.abs(s - self.scene.junction) < self.scene.junction_half_width
         semantic = np.where(
-            lateral < scene_config.kerb, SEMANTIC_ROAD,
+            on_road, SEMANTIC_ROAD,
             np.where(lateral < scene_config.sidewalk_outer, SEMANTIC_SIDEWALK, SEMANTIC_TERRAIN),
         )
         colour = np.where(

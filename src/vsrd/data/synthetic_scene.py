@@ -12,13 +12,23 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Annotated
 
 import numpy as np
+import tyro
 from jaxtyping import Float
 
 from vsrd.data.synthetic_cars import BODY_TYPES, BodyType, Car, CarGeometry, Part, uniform, make_car_shape
 from vsrd.data.synthetic_props import Footprint, scenery
 from vsrd.data.synthetic_road import CAMERA_IN_VEHICLE, Road, rigid, rotation_z
+from vsrd.data.synthetic_traffic import (
+    FRAME_RATE,
+    Rectangle,
+    Street,
+    TrafficConfig,
+    alternating_trajectories,
+    varied_trajectories,
+)
 
 
 @dataclass(frozen=True)
@@ -90,10 +100,10 @@ class SceneConfig:
     """Range of wall heights (m)."""
     scenery_margin: float = 80.0
     """Props and buildings extend this far behind the start and beyond the end (m)."""
-    body_types: tuple[BodyType, ...] = field(default=BODY_TYPES)
-    """The body types cars are drawn from (uniformly)."""
-    car_geometry: CarGeometry = field(default_factory=CarGeometry)
-    """Proportions shared by all body types."""
+    body_types: Annotated[tuple[BodyType, ...], tyro.conf.Suppress] = field(default=BODY_TYPES)
+    """The body types cars are drawn from (uniformly); not a command-line option."""
+    car_geometry: Annotated[CarGeometry, tyro.conf.Suppress] = field(default_factory=CarGeometry)
+    """Proportions shared by all body types; not a command-line option."""
     prop_clearance: float = 0.15
     """Poles and trees keep this distance (m) from parked cars' footprints."""
     pole_radius: tuple[float, float] = (0.08, 0.15)
@@ -114,6 +124,8 @@ class SceneConfig:
     """Range of gap lengths between buildings (m)."""
     wall_thickness: float = 0.3
     """Thickness of front walls (m); they stand 0.5 m beyond the sidewalk's outer edge."""
+    traffic: TrafficConfig = field(default_factory=TrafficConfig)
+    """Behaviours of the ``varied`` traffic (the ``alternating`` traffic uses the fields above)."""
 
 
 
@@ -138,22 +150,34 @@ class Scene:
         camera_to_world: (F, 4, 4) true camera poses.
         cars: parked cars first, then moving cars.
         props: static stuff (poles, trees, buildings, walls) in the world frame.
+        junction: arc length (m) of the side road's centre line, or None (no side road).
+        junction_half_width: half width (m) of the side road (drawn as road surface).
     """
 
     road: Road
     camera_to_world: np.ndarray
     cars: list[Car]
     props: list[Part]
+    junction: float | None = None
+    junction_half_width: float = 0.0
 
 
-def _parked_slots(rng: np.random.Generator, count: int, start: float, end: float, lengths: list[float], gap: float) -> list[float]:
+def _parked_slots(
+    rng: np.random.Generator, count: int, start: float, end: float, lengths: list[float], gap: float,
+    keep_clear: tuple[float, float] | None = None,
+) -> list[float]:
     """Arc lengths of ``count`` cars on one kerb: spread at random over [start, end], then pushed
-    apart so that consecutive cars keep ``gap`` metres between bumpers."""
+    apart so that consecutive cars keep ``gap`` metres between bumpers, and pushed past the
+    ``keep_clear`` interval (a side road) with the same gap."""
     positions = np.sort(rng.uniform(start, end, size=count))
     placed: list[float] = []
     for index, position in enumerate(positions):
         if placed:
             position = max(position, placed[-1] + (lengths[index - 1] + lengths[index]) / 2 + gap)
+        if keep_clear is not None:
+            half = lengths[index] / 2 + gap
+            if position - half < keep_clear[1] and position + half > keep_clear[0]:
+                position = keep_clear[1] + half
         placed.append(float(position))
     return placed
 
@@ -165,9 +189,26 @@ def _box_pose(road: Road, s: float, d: float, yaw_offset: float, height: float) 
 
 
 
-def build_scene(config: SceneConfig, frames: int, parked_cars: int, moving_cars: int, rng: np.random.Generator) -> Scene:
-    """Lay out a street for a drive of ``frames`` frames: road, camera poses, cars and props."""
+def build_scene(
+    config: SceneConfig, frames: int, parked_cars: int, moving_cars: int, rng: np.random.Generator,
+    traffic: str = "alternating", traffic_rng: np.random.Generator | None = None,
+) -> Scene:
+    """Lay out a street for a drive of ``frames`` frames: road, camera poses, cars and props.
+
+    ``traffic``: ``"alternating"`` (the original scene, drawn from ``rng``) or ``"varied"`` (see
+    :mod:`vsrd.data.synthetic_traffic`; its draws come from ``traffic_rng``, and a side road
+    joins beyond the drive's end, kept clear of parked cars and props).
+    """
+    if traffic not in ("alternating", "varied"):
+        raise ValueError(f"unknown traffic {traffic!r}: expected 'alternating' or 'varied'")
     drive_length = (frames - 1) * config.metres_per_frame
+    junction, keep_clear = None, None
+    if traffic == "varied":
+        if traffic_rng is None:
+            raise ValueError("varied traffic needs its own random stream (traffic_rng)")
+        junction = drive_length + uniform(traffic_rng, config.traffic.junction_ahead)
+        half = config.traffic.junction_half_width
+        keep_clear = (junction - half, junction + half)
     road = Road(
         uniform(rng, config.road_amplitude), uniform(rng, config.road_period),
         float(rng.uniform(0, 2 * math.pi)), -config.scenery_margin,
@@ -176,6 +217,7 @@ def build_scene(config: SceneConfig, frames: int, parked_cars: int, moving_cars:
     poses = camera_poses(road, frames, config)
     cars: list[Car] = []
     footprints: list[Footprint] = []
+    parked_rectangles: list[Rectangle] = []
     shapes = [make_car_shape(config.body_types[int(rng.integers(len(config.body_types)))], rng, config.car_geometry)
               for _ in range(parked_cars + moving_cars)]
 
@@ -188,7 +230,7 @@ def build_scene(config: SceneConfig, frames: int, parked_cars: int, moving_cars:
     parked: dict[int, Car] = {}
     for (side, in_bay), members in sorted(groups.items()):
         lengths = [float(shapes[i].size_lwh[0]) for i in members]
-        slots = _parked_slots(rng, len(members), start, end, lengths, config.parked_gap)
+        slots = _parked_slots(rng, len(members), start, end, lengths, config.parked_gap, keep_clear)
         for index, s in zip(members, slots):
             shape = shapes[index]
             d = side * uniform(rng, config.bay_parking if in_bay else config.strip_parking)
@@ -198,28 +240,26 @@ def build_scene(config: SceneConfig, frames: int, parked_cars: int, moving_cars:
             parked[index] = Car(index + 1, shape, np.repeat(pose[None], frames, axis=0), moving=False)
             half_l, half_w = shape.size_lwh[0] / 2, shape.size_lwh[1] / 2
             footprints.append(Footprint(s - half_l, s + half_l, d - half_w, d + half_w))
+            parked_rectangles.append(Rectangle(np.array([[s, d]]).repeat(frames, 0), np.full(frames, yaw),
+                                               float(shape.size_lwh[0]), float(shape.size_lwh[1])))
     cars.extend(parked[index] for index in range(parked_cars))
 
-    frame_numbers = np.arange(frames, dtype=float)
-    ego_s = frame_numbers * config.metres_per_frame
-    for offset in range(moving_cars):
+    if traffic == "varied":
+        street = Street(frames, config.metres_per_frame * FRAME_RATE, config.ego_lateral, junction)
+        sizes = [(float(shapes[i].size_lwh[0]), float(shapes[i].size_lwh[1])) for i in range(parked_cars, parked_cars + moving_cars)]
+        trajectories = varied_trajectories(traffic_rng, street, config.traffic, sizes, parked_rectangles)
+    else:
+        trajectories = alternating_trajectories(
+            rng, frames, moving_cars, config.metres_per_frame, config.ego_lateral, config.oncoming_speed,
+            config.meeting_fraction, config.ahead_speed, config.ahead_gap, config.ahead_min_gap)
+    for offset, trajectory in enumerate(trajectories):
         index = parked_cars + offset
         shape = shapes[index]
-        if offset % 2 == 0:  # oncoming, in the left lane
-            speed = uniform(rng, config.oncoming_speed)
-            meeting = uniform(rng, config.meeting_fraction) * (frames - 1)
-            s = meeting * config.metres_per_frame + speed * (meeting - frame_numbers)
-            d, yaw = -config.ego_lateral, math.pi
-        else:  # ahead, in the ego lane
-            gap = uniform(rng, config.ahead_gap)
-            slowest = config.metres_per_frame - (gap - config.ahead_min_gap) / max(frames - 1, 1)
-            speed = max(uniform(rng, config.ahead_speed), slowest)
-            s = ego_s + gap + (speed - config.metres_per_frame) * frame_numbers
-            d, yaw = config.ego_lateral, 0.0
-        car_poses = np.stack([_box_pose(road, float(si), d, yaw, float(shape.size_lwh[2])) for si in s])
-        cars.append(Car(index + 1, shape, car_poses, moving=True))
+        car_poses = np.stack([_box_pose(road, float(s), float(d), float(theta), float(shape.size_lwh[2]))
+                              for s, d, theta in zip(trajectory.s, trajectory.d, trajectory.theta)])
+        cars.append(Car(index + 1, shape, car_poses, moving=True, motion=trajectory.motion))
 
-    props = scenery(road, config, rng, footprints, -config.scenery_margin, end + config.scenery_margin)
-    return Scene(road, poses, cars, props)
+    props = scenery(road, config, rng, footprints, -config.scenery_margin, end + config.scenery_margin, keep_clear)
+    return Scene(road, poses, cars, props, junction, config.traffic.junction_half_width)
 
 
