@@ -10,7 +10,7 @@ from typing import Annotated, Literal
 import tyro
 
 from vsrd.data.synthetic import SynthConfig, generate_sequence
-from vsrd.data.synthetic_config import scene_preset
+from vsrd.data.synthetic_config import mask_noise_preset, scene_preset
 
 
 def overlay(preset: object, given: object, plain: object) -> object:
@@ -36,13 +36,15 @@ class Synth:
     """Dataset root to write (KITTI-360 layout); existing files of the same sequence are replaced."""
     preset: Literal["none", "moving", "demo"] = "none"
     """Scene preset: none (the options below), moving (varied traffic: 7 moving cars, 14 parked) or demo (the embedded scene of vsrd demo). Options you give override the preset where they differ from their listed default."""
+    mask_noise: Literal["none", "segmenter"] = "none"
+    """Mask-noise preset: none (the --mask-* options below) or segmenter (segmenter-like masks: 28x28 mask head, 1.5 px boundary jitter, small masks missed, rare id switches and splits, 0.3 false positives per frame, touching cars merged; see vsrd.data.synthetic_config.SEGMENTER_MASK_NOISE). Options you give override it where they differ from their listed default."""
     config: Annotated[SynthConfig, tyro.conf.arg(name="")] = SynthConfig()
     """What to generate."""
 
     def resolved(self) -> SynthConfig:
         """The :class:`vsrd.data.synthetic.SynthConfig` the presets and options describe."""
         plain = SynthConfig()
-        base = scene_preset(plain, self.preset)
+        base = mask_noise_preset(scene_preset(plain, self.preset), self.mask_noise)
         resolved = overlay(base, self.config, plain)
         assert isinstance(resolved, SynthConfig)
         return resolved

@@ -34,14 +34,15 @@ from vsrd.data.synthetic_files import (
     write_calibration,
     write_poses,
 )
-from vsrd.data.synthetic_noise import _has_mask_noise, noisy_instance_map, perturbed_poses
+from vsrd.data.synthetic_noise import TrackNoise, drifting_poses, has_mask_noise, noisy_instance_map, perturbed_poses
+from vsrd.data.synthetic_segmenter import one_frame_ids, track_id_schedule
 from vsrd.data.synthetic_render import CarVisibility, Renderer, projected_extent
 from vsrd.data.synthetic_scene import Scene, build_scene
 
 __all__ = [
     "DEFAULT_DEMO_CONFIG", "Palette", "SynthConfig", "SynthSummary", "Renderer", "CarVisibility",
     "boxes_xml", "cam_to_pose", "config_json", "generate_sequence", "intrinsics", "make_scene",
-    "noisy_instance_map", "perturbed_poses", "projected_extent", "visibility_json",
+    "drifting_poses", "noisy_instance_map", "perturbed_poses", "projected_extent", "visibility_json",
 ]
 
 
@@ -69,6 +70,7 @@ class SynthSummary:
 # Stream ids: one random stream per purpose (and per frame), so e.g. mask noise does not change
 # the scene and frames can be rendered in any order.
 _SCENE_STREAM, _POSE_STREAM, _MASK_STREAM, _PIXEL_STREAM, _TRAFFIC_STREAM = 0, 1, 2, 3, 4
+_SEGMENTER_STREAM, _TRACK_STREAM, _DRIFT_STREAM = 5, 6, 7
 
 
 def make_scene(config: SynthConfig) -> Scene:
@@ -99,6 +101,12 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     if config.pose_noise_translation > 0 or config.pose_noise_rotation > 0:
         recorded = perturbed_poses(true_poses, config.pose_noise_translation, config.pose_noise_rotation,
                                    np.random.default_rng([config.seed, _POSE_STREAM]))
+    if config.pose_drift_translation > 0 or config.pose_drift_rotation > 0:
+        recorded = drifting_poses(recorded, config.pose_drift_translation, config.pose_drift_rotation,
+                                  np.random.default_rng([config.seed, _DRIFT_STREAM]))
+    car_values = [car.value for car in scene.cars]
+    schedule, first_spare = track_id_schedule(car_values, config.frames, config.mask_id_switch_probability,
+                                              len(scene.cars) + 1, np.random.default_rng([config.seed, _TRACK_STREAM]))
     write_calibration(root, config)
     write_poses(root, sequence, recorded, true_poses, config)
     renderer = Renderer(scene, config)
@@ -111,9 +119,11 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
         rendered = renderer.render(frame, true_poses[frame], np.random.default_rng([config.seed, _PIXEL_STREAM, frame]))
         values = rendered.values
         seen = renderer.visibility(frame, true_poses[frame], values) if config.write_visibility else {}
-        if _has_mask_noise(config):
+        if has_mask_noise(config):
             mask_rng = np.random.default_rng([config.seed, _MASK_STREAM, frame])
-            values = noisy_instance_map(values, rendered.distance, config, mask_rng)
+            segmenter_rng = np.random.default_rng([config.seed, _SEGMENTER_STREAM, frame])
+            track = TrackNoise(schedule[frame], one_frame_ids(frame, first_spare))
+            values = noisy_instance_map(values, rendered.distance, config, mask_rng, segmenter_rng, track)
         _write_png(image_folder / f"{frame:010d}.png", rendered.rgb, config.png_compress_level)
         _write_png(instance_folder / f"{frame:010d}.png", values, config.png_compress_level)
         return seen

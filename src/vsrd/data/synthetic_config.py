@@ -70,6 +70,28 @@ class SynthConfig:
     """Car masks smaller than this many pixels are dropped from the instance maps."""
     mask_drop_probability: float = 0.0
     """Probability that a car mask is dropped from a frame (a missed detection)."""
+    mask_head_resolution: int = 0
+    """Low-resolution mask head: each car mask's box is resampled to an NxN grid and back (bilinear, threshold 0.5), as a 28x28 Mask R-CNN head; details finer than box/N vanish. 0 = off."""
+    mask_jitter_px: float = 0.0
+    """Smooth boundary jitter: each car's boundary moves in or out by a smooth random field of this standard deviation (pixels). 0 = off."""
+    mask_jitter_scale_px: float = 8.0
+    """Correlation length (Gaussian sigma, pixels) of the boundary jitter."""
+    mask_miss_area_px: float = 0.0
+    """Missed masks: each car mask is dropped with probability exp(-area / A) for this A (pixels): small (often occluded) cars go missing most. 0 = off."""
+    mask_id_switch_probability: float = 0.0
+    """Id switches: per car and frame, the probability that its track id changes to a new id from that frame on."""
+    mask_split_probability: float = 0.0
+    """Splits: per car and frame, the probability that its mask is cut in two at a random column, the right part under a new id in that frame only."""
+    mask_false_positives: float = 0.0
+    """False positives: mean number (Poisson) of blobs per frame labelled as cars with a new id each, on non-car pixels."""
+    mask_false_positive_area_px: tuple[float, float] = (150.0, 2500.0)
+    """Area range (pixels, log-uniform) of the false-positive blobs."""
+    mask_merge_probability: float = 0.0
+    """Merged neighbours: probability that two car masks that touch (within 2 px) in a frame come out as one mask under the nearer car's id."""
+    pose_drift_translation: float = 0.0
+    """Pose drift: standard deviation (m, per axis) of each frame's step of a random walk added to the recorded poses (in the camera frame), besides the per-frame noise; the error grows as sqrt(frame)."""
+    pose_drift_rotation: float = 0.0
+    """Pose drift: standard deviation (degrees, per rotation-vector axis) of each frame's rotation step."""
     focal_length: float = 552.554261
     """Full-resolution focal length (pixels); KITTI-360's value by default."""
     principal_point: tuple[float, float] = (682.049453, 238.769549)
@@ -121,6 +143,25 @@ oncoming car and one ahead."""
 SCENE_PRESETS = {"none": {}, "moving": MOVING_PRESET,
                  "demo": {f.name: getattr(DEFAULT_DEMO_CONFIG, f.name) for f in fields(SynthConfig)}}
 """``vsrd synth --preset``: field values each preset sets."""
+
+
+SEGMENTER_MASK_NOISE = {
+    "mask_head_resolution": 28, "mask_jitter_px": 1.5, "mask_jitter_scale_px": 8.0, "mask_miss_area_px": 250.0,
+    "mask_id_switch_probability": 0.01, "mask_split_probability": 0.01, "mask_false_positives": 0.3,
+    "mask_merge_probability": 0.3,
+}
+"""``vsrd synth --mask-noise segmenter``: segmenter-like masks (a 28x28 mask head, 1.5 px boundary
+jitter, masks of 250 px missed 37 % of the time, an id switch or split per car every 100 frames,
+0.3 false positives per frame, touching cars merged 30 % of the time)."""
+
+MASK_NOISE_PRESETS = {"none": {}, "segmenter": SEGMENTER_MASK_NOISE}
+
+
+def mask_noise_preset(config: SynthConfig, name: str) -> SynthConfig:
+    """``config`` with the fields of mask-noise preset ``name`` (:data:`MASK_NOISE_PRESETS`) set."""
+    if name not in MASK_NOISE_PRESETS:
+        raise ValueError(f"unknown mask-noise preset {name!r}: expected one of {sorted(MASK_NOISE_PRESETS)}")
+    return replace(config, **MASK_NOISE_PRESETS[name])
 
 
 def scene_preset(config: SynthConfig, name: str) -> SynthConfig:
