@@ -10,6 +10,8 @@ my_scene/
                        16-bit PNG, 0 = no instance, other values = instance ids consistent over
                        time (from any segmenter + tracker)
   classes.json         optional {"<id>": "Car", ...}; without it every id is a Car
+  timestamps.txt       optional; per line: frame index + capture time in seconds (increasing);
+                       without it frames are taken 0.1 s apart (10 Hz)
 ```
 
 Frame indices are the file stems' integers (any digit count).
@@ -27,6 +29,7 @@ from PIL import Image
 from vsrd.conventions import CAR
 from vsrd.data.kitti360 import read_cam0_to_world
 from vsrd.data.sequence import DataError, Frame, Sequence
+from vsrd.data.timestamps import read_folder_timestamps, with_timestamps
 
 log = logging.getLogger(__name__)
 
@@ -80,6 +83,7 @@ def read_folder(path: str | Path, name: str | None = None) -> Sequence:
         Frame(i, image_paths.get(i, path / "images" / f"{i}.png"), instance_paths[i], poses[i])
         for i in usable
     ]
+    frames = with_timestamps(frames, read_folder_timestamps(path / "timestamps.txt"), path / "timestamps.txt")
     log.info(
         "%s: %d frames with pose and mask (skipped %d without mask, %d without pose)",
         path.name, len(frames), len(set(poses) - set(instance_paths)),

@@ -18,39 +18,20 @@ from vsrd.conventions import (
     KITTI360_CAR_KITTI_ID,
     KITTI360_CAR_SEMANTIC_ID,
 )
+from vsrd.data.kitti360_layout import (  # noqa: F401  (the layout's path functions, re-exported)
+    boxes_xml_path,
+    frame_file_name,
+    image_dir,
+    instance_dir,
+    perspective_path,
+    poses_path,
+    sequence_name,
+    timestamps_path,
+)
 from vsrd.data.sequence import DataError, Frame, GroundTruth, GroundTruthBox, Sequence
+from vsrd.data.timestamps import read_kitti360_timestamps, with_timestamps
 
 log = logging.getLogger(__name__)
-
-
-def sequence_name(number: int) -> str:
-    """KITTI-360's sequence directory name, e.g. ``2013_05_28_drive_0000_sync``."""
-    return f"2013_05_28_drive_{number:04d}_sync"
-
-
-def frame_file_name(frame: int) -> str:
-    """File name of a frame's image or instance map, e.g. ``0000000042.png``."""
-    return f"{frame:010d}.png"
-
-
-def image_dir(root: Path, sequence: str) -> Path:
-    return root / "data_2d_raw" / sequence / "image_00" / "data_rect"
-
-
-def instance_dir(root: Path, sequence: str) -> Path:
-    return root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
-
-
-def poses_path(root: Path, sequence: str) -> Path:
-    return root / "data_poses" / sequence / "cam0_to_world.txt"
-
-
-def perspective_path(root: Path) -> Path:
-    return root / "calibration" / "perspective.txt"
-
-
-def boxes_xml_path(root: Path, sequence: str) -> Path:
-    return root / "data_3d_bboxes" / "train" / f"{sequence}.xml"
 
 
 def read_perspective(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
@@ -150,6 +131,8 @@ def read_kitti360(root: str | Path, sequence: str) -> Sequence:
         "%s: %d frames with pose and mask (skipped %d without mask, %d without pose)",
         sequence, len(frames), without_mask, without_pose,
     )
+    stamps_file = timestamps_path(root, sequence)
+    frames = with_timestamps(frames, read_kitti360_timestamps(stamps_file), stamps_file)
     if not frames:
         raise DataError(f"{sequence}: no frame has both a pose ({poses_path(root, sequence)}) "
                         f"and an instance map ({masks})")

@@ -22,6 +22,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vsrd.conventions import INSTANCE_ID_FACTOR
+from vsrd.data import kitti360_layout as layout
 from vsrd.data.kitti_labels import write_text_atomic
 from vsrd.data.synthetic_config import DEFAULT_DEMO_CONFIG, Palette, SynthConfig, cam_to_pose, intrinsics
 from vsrd.data.synthetic_files import (
@@ -33,6 +34,7 @@ from vsrd.data.synthetic_files import (
     visibility_json,
     write_calibration,
     write_poses,
+    write_timestamps,
 )
 from vsrd.data.synthetic_noise import TrackNoise, drifting_poses, has_mask_noise, noisy_instance_map, perturbed_poses
 from vsrd.data.synthetic_segmenter import one_frame_ids, track_id_schedule
@@ -110,8 +112,7 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     write_calibration(root, config)
     write_poses(root, sequence, recorded, true_poses, config)
     renderer = Renderer(scene, config)
-    image_folder = root / "data_2d_raw" / sequence / "image_00" / "data_rect"
-    instance_folder = root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
+    image_folder, instance_folder = layout.image_dir(root, sequence), layout.instance_dir(root, sequence)
     for folder in (image_folder, instance_folder):  # a shorter rerun must not leave stale frames behind
         _remove_frame_files(folder)
 
@@ -124,8 +125,8 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
             segmenter_rng = np.random.default_rng([config.seed, _SEGMENTER_STREAM, frame])
             track = TrackNoise(schedule[frame], one_frame_ids(frame, first_spare))
             values = noisy_instance_map(values, rendered.distance, config, mask_rng, segmenter_rng, track)
-        _write_png(image_folder / f"{frame:010d}.png", rendered.rgb, config.png_compress_level)
-        _write_png(instance_folder / f"{frame:010d}.png", values, config.png_compress_level)
+        _write_png(image_folder / layout.frame_file_name(frame), rendered.rgb, config.png_compress_level)
+        _write_png(instance_folder / layout.frame_file_name(frame), values, config.png_compress_level)
         return seen
 
     visibility = {}
@@ -134,10 +135,12 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
         for frame, seen in enumerate(pool.map(write_frame, range(config.frames))):
             visibility[frame] = seen
             progress.update()
-    write_text_atomic(root / "data_3d_bboxes" / "train" / f"{sequence}.xml", boxes_xml(scene.cars, config.frames))
-    write_text_atomic(root / "synthetic" / sequence / "config.json", config_json(config))
-    write_text_atomic(root / "synthetic" / sequence / "traffic.json", traffic_json(scene.cars))
+    write_timestamps(root, sequence, config.frames, config.sequence_number)
+    write_text_atomic(layout.boxes_xml_path(root, sequence), boxes_xml(scene.cars, config.frames))
+    side_files = layout.synthetic_dir(root, sequence)
+    write_text_atomic(side_files / "config.json", config_json(config))
+    write_text_atomic(side_files / "traffic.json", traffic_json(scene.cars))
     if config.write_visibility:
-        write_text_atomic(root / "synthetic" / sequence / "visibility.json", visibility_json(visibility))
+        write_text_atomic(side_files / "visibility.json", visibility_json(visibility))
     moving = sum(car.moving for car in scene.cars)
     return SynthSummary(sequence, root, config.frames, len(scene.cars), moving, time.perf_counter() - started)

@@ -12,6 +12,7 @@ from typing import Annotated, Literal
 import numpy as np
 import tyro
 
+from vsrd.data.kitti360_layout import sequence_name
 from vsrd.data.synthetic_road import CAMERA_IN_VEHICLE, rigid
 from vsrd.data.synthetic_scene import SceneConfig
 
@@ -129,7 +130,7 @@ class SynthConfig:
 
     @property
     def sequence_name(self) -> str:
-        return f"2013_05_28_drive_{self.sequence_number:04d}_sync"
+        return sequence_name(self.sequence_number)
 
 
 MOVING_PRESET = {"traffic": "varied", "moving_cars": 7, "parked_cars": 14}

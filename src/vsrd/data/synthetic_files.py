@@ -14,11 +14,14 @@ import numpy as np
 from PIL import Image
 
 from vsrd.conventions import KITTI360_CAR_KITTI_ID
+from vsrd.data import kitti360_layout as layout
 from vsrd.data.kitti_labels import write_text_atomic
 from vsrd.data.synthetic_cars import Car
 from vsrd.data.synthetic_config import SynthConfig, cam_to_pose, intrinsics
 from vsrd.data.synthetic_render import UNIT_CUBE_VERTICES, CarVisibility
 from vsrd.data.synthetic_road import rigid
+from vsrd.data.synthetic_traffic import FRAME_RATE
+from vsrd.data.timestamps import format_kitti360_timestamp
 
 
 def _numbers(values) -> str:
@@ -33,6 +36,19 @@ def _write_png(path: Path, array: np.ndarray, compress_level: int) -> None:
     temporary.replace(path)
 
 
+TIMESTAMP_ORIGIN_NS = 1_369_728_000_000_000_000
+"""2013-05-28 08:00:00 UTC (the day of KITTI-360's sequence names), nanoseconds since the epoch."""
+
+
+def write_timestamps(root: Path, sequence: str, frames: int, sequence_number: int) -> None:
+    """``data_2d_raw/<seq>/image_00/timestamps.txt``: one KITTI-360 timestamp per frame at exactly
+    :data:`~vsrd.data.synthetic_traffic.FRAME_RATE` Hz (sequence n starts n minutes after 08:00)."""
+    start = TIMESTAMP_ORIGIN_NS + sequence_number * 60_000_000_000
+    step = int(round(1e9 / FRAME_RATE))
+    text = "".join(format_kitti360_timestamp(start + frame * step) + "\n" for frame in range(frames))
+    write_text_atomic(layout.timestamps_path(root, sequence), text)
+
+
 def write_calibration(root: Path, config: SynthConfig) -> None:
     """``calibration/perspective.txt`` and ``calibration/calib_cam_to_pose.txt``."""
     matrix, (width, height) = intrinsics(config)
@@ -44,21 +60,20 @@ def write_calibration(root: Path, config: SynthConfig) -> None:
             f"R_rect_{camera}: " + " ".join(f"{v:.9e}" for v in np.eye(3).ravel()),
             f"P_rect_{camera}: " + " ".join(f"{v:.9e}" for v in projection.ravel()),
         ]
-    write_text_atomic(root / "calibration" / "perspective.txt", "\n".join(lines) + "\n")
+    write_text_atomic(layout.perspective_path(root), "\n".join(lines) + "\n")
     cam0 = cam_to_pose(config)
     cam1 = cam0 @ rigid(np.eye(3), np.array([config.stereo_baseline, 0.0, 0.0]))
     text = "".join(f"image_{camera}: {_numbers(pose[:3])}\n" for camera, pose in (("00", cam0), ("01", cam1)))
-    write_text_atomic(root / "calibration" / "calib_cam_to_pose.txt", text)
+    write_text_atomic(layout.cam_to_pose_path(root), text)
 
 
 def write_poses(root: Path, sequence: str, poses: np.ndarray, true_poses: np.ndarray, config: SynthConfig) -> None:
     """``cam0_to_world.txt`` (as recorded: noisy), ``cam0_to_world_true.txt`` (clean) and
     ``poses.txt`` (IMU to world, consistent with ``calib_cam_to_pose.txt`` and the recorded poses)."""
-    folder = root / "data_poses" / sequence
     pose_to_cam = np.linalg.inv(cam_to_pose(config))
-    write_text_atomic(folder / "cam0_to_world.txt", "".join(f"{i} {_numbers(p)}\n" for i, p in enumerate(poses)))
-    write_text_atomic(folder / "cam0_to_world_true.txt", "".join(f"{i} {_numbers(p)}\n" for i, p in enumerate(true_poses)))
-    write_text_atomic(folder / "poses.txt", "".join(f"{i} {_numbers((p @ pose_to_cam)[:3])}\n" for i, p in enumerate(poses)))
+    write_text_atomic(layout.poses_path(root, sequence), "".join(f"{i} {_numbers(p)}\n" for i, p in enumerate(poses)))
+    write_text_atomic(layout.true_poses_path(root, sequence), "".join(f"{i} {_numbers(p)}\n" for i, p in enumerate(true_poses)))
+    write_text_atomic(layout.imu_poses_path(root, sequence), "".join(f"{i} {_numbers((p @ pose_to_cam)[:3])}\n" for i, p in enumerate(poses)))
 
 
 def _cube_faces() -> np.ndarray:
