@@ -104,10 +104,8 @@ def one_line(message: str) -> str:
     return " ".join(text.split())
 
 
-def check_synth_options(options) -> None:  # noqa: ANN001 - the Synth command (no import cycle)
-    """Counts of ``vsrd synth`` that cannot make a sequence."""
-    if getattr(options, "demo", False):
-        return
+def check_synth_options(options) -> None:  # noqa: ANN001 - a SynthConfig (no import cycle)
+    """Counts of ``vsrd synth`` (its resolved ``SynthConfig``) that cannot make a sequence."""
     require(options.frames >= 1, f"--frames must be at least 1, got {options.frames}")
     for name in ("parked_cars", "moving_cars"):
         value = getattr(options, name)
