@@ -145,7 +145,7 @@ def test_truncated_centre_is_clamped_and_the_offset_carries_the_rest():
     centre = torch.tensor([[9.0, 0.7, 10.0]])  # projects to u = 203.5, right of the 192-px image
     size, yaw = torch.tensor([[4.0, 1.6, 1.8]]), torch.tensor([0.0])
     box2d = torch.tensor([[150.0, 20.0, 191.0, 50.0]])
-    targets = encode_targets(centre, size, yaw, box2d, torch.ones(1), INTRINSICS, INPUT_SIZE, MODEL, TargetConfig())
+    targets = encode_targets(centre, size, yaw, box2d, torch.ones(1), INTRINSICS, INPUT_SIZE, MODEL, TargetConfig(centre_in_image=False))
     assert float(targets["cell"][0, 0]) == 47.0
     projected = project_points(centre, INTRINSICS)[0]
     assert float(cell_to_pixel(targets["cell"][0, 0] + targets["offset"][0, 0])) == pytest.approx(float(projected[0]), abs=1e-4)

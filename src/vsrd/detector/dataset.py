@@ -135,6 +135,7 @@ class DetectionDataset(Dataset):
         target_config: TargetConfig,
         augment: AugmentConfig | None,
         seed: int = 0,
+        cache_images: bool = False,
     ) -> None:
         if not frames:
             raise ValueError("no labelled frames to train on")
@@ -147,6 +148,17 @@ class DetectionDataset(Dataset):
         self.seed = seed
         self.epoch = 0
         self.input_size = padded_size(sequences[0].image_size, input_config.image_scale)
+        self.cache: dict[int, np.ndarray] | None = {} if cache_images else None
+
+    def image(self, index: int) -> np.ndarray:
+        """The decoded (H, W, 3) uint8 RGB image of an item (from the cache when enabled)."""
+        if self.cache is not None and index in self.cache:
+            return self.cache[index]
+        item = self.frames[index]
+        image = self.sequences[item.sequence].image(item.frame)
+        if self.cache is not None:
+            self.cache[index] = image
+        return image
 
     def set_epoch(self, epoch: int) -> None:
         """Change the augmentation draw (call before each pass; workers copy it)."""
@@ -169,7 +181,7 @@ class DetectionDataset(Dataset):
         sequence = self.sequences[item.sequence]
         labels = read_frame_labels(item.label_path)
         transform = self.transform(index)
-        image = transform.image(sequence.image(item.frame), mean_fill(self.input_config))
+        image = transform.image(self.image(index), mean_fill(self.input_config))
         intrinsics = transform.intrinsics(sequence.intrinsics)
         centre, yaw = transform.boxes3d(labels.centre, labels.yaw)
         box2d = transform.boxes2d(labels.box2d)

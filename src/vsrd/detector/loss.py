@@ -38,12 +38,16 @@ from vsrd.geometry import box_corners
 
 
 def focal_heatmap_loss(
-    logits: Float[Tensor, "B 1 H W"], heatmap: Float[Tensor, "B 1 H W"], config: LossConfig
+    logits: Float[Tensor, "B 1 H W"],
+    heatmap: Float[Tensor, "B 1 H W"],
+    config: LossConfig,
+    ignore: Float[Tensor, "B 1 H W"] | None = None,
 ) -> Float[Tensor, ""]:
     """Penalty-reduced pixel-wise focal loss (CenterNet), normalised by the number of peaks.
 
     Peaks are cells where the target heatmap equals 1; other cells are negatives whose penalty
-    is reduced by ``(1 - heatmap) ** beta`` near a peak.
+    is reduced by ``(1 - heatmap) ** beta`` near a peak, except cells where ``ignore`` is 1
+    (regions of labelled cars that are not targets), which add nothing.
     """
     logits, heatmap = logits.float(), heatmap.float()
     probability = torch.sigmoid(logits)
@@ -54,6 +58,8 @@ def focal_heatmap_loss(
     negative_loss = (
         -((1 - heatmap) ** config.focal_beta) * probability**config.focal_alpha * log_not_p
     ) * (1 - positive)
+    if ignore is not None:
+        negative_loss = negative_loss * (1 - ignore.float())
     peaks = positive.sum().clamp(min=1)
     return (positive_loss.sum() + negative_loss.sum()) / peaks
 
@@ -127,7 +133,7 @@ def detector_loss(
     the label weights where that applies; ``positives`` = M.
     """
     outputs = {name: value.float() for name, value in outputs.items()}
-    heatmap = focal_heatmap_loss(outputs["heatmap"], targets["heatmap"], config)
+    heatmap = focal_heatmap_loss(outputs["heatmap"], targets["heatmap"], config, targets.get("ignore"))
 
     mask = targets["mask"]
     gathered = {k: v[mask] for k, v in gather_heads(outputs, targets["indices"]).items()}

@@ -1,7 +1,10 @@
-"""The network: a small ResNet, a top-down upsampling neck to stride 4, and one head per output.
+"""The network: a backbone (EfficientNet-Lite0, :mod:`~vsrd.detector.efficientnet`, or a small
+ResNet), a top-down upsampling neck to stride 4, and one head per output.
 
-Plain PyTorch (no compiled ops, no torchvision). GroupNorm instead of BatchNorm, so small
-batches, DDP and eval mode all behave the same. Output channels: :func:`head_channels`.
+Plain PyTorch (no compiled ops, no torchvision). The ResNet, neck and heads use GroupNorm, so
+small batches, DDP and eval mode all behave the same; the pretrained EfficientNet keeps its
+BatchNorm on the ImageNet statistics (:meth:`MonocularDetector.train`). Output channels:
+:func:`head_channels`.
 """
 
 from __future__ import annotations
@@ -14,6 +17,12 @@ from jaxtyping import Float
 from torch import Tensor, nn
 
 from vsrd.detector.config import ModelConfig
+from vsrd.detector.efficientnet import (
+    FEATURE_CHANNELS,
+    EfficientNetLite0Features,
+    freeze_batch_norm,
+    load_pretrained_features,
+)
 from vsrd.detector.targets import head_channels
 
 
@@ -75,6 +84,22 @@ class Backbone(nn.Module):
         return levels
 
 
+def backbone_channels(config: ModelConfig) -> tuple[int, ...]:
+    """Channels of the backbone's levels at strides 4, 8, 16, 32."""
+    if config.backbone == "efficientnet_lite0":
+        return FEATURE_CHANNELS
+    return tuple(config.stage_channels)
+
+
+def build_backbone(config: ModelConfig) -> nn.Module:
+    """The backbone named by ``config.backbone`` with fresh (random) weights."""
+    if config.backbone == "efficientnet_lite0":
+        return EfficientNetLite0Features()
+    if config.backbone == "resnet":
+        return Backbone(config)
+    raise ValueError(f"unknown backbone {config.backbone!r}")
+
+
 class UpsamplingNeck(nn.Module):
     """Top-down path: each coarser level is upsampled and added to the next finer one."""
 
@@ -82,7 +107,7 @@ class UpsamplingNeck(nn.Module):
         super().__init__()
         channels = config.neck_channels
         self.lateral = nn.ModuleList(
-            nn.Conv2d(stage, channels, 1) for stage in config.stage_channels
+            nn.Conv2d(stage, channels, 1) for stage in backbone_channels(config)
         )
         self.smooth = nn.Sequential(
             nn.Conv2d(channels, channels, 3, 1, 1, bias=False),
@@ -104,7 +129,9 @@ class MonocularDetector(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.config = config
-        self.backbone = Backbone(config)
+        self.backbone = build_backbone(config)
+        self.frozen_batch_norm = False
+        """True once ImageNet weights are loaded: BatchNorm then stays on their statistics."""
         self.neck = UpsamplingNeck(config)
         self.heads = nn.ModuleDict(
             {
@@ -130,6 +157,21 @@ class MonocularDetector(nn.Module):
         bins = self.config.orientation_bins
         with torch.no_grad():
             orientation_bias[bins + 1 :: 2] = 1.0  # residual cos = 1: residual angle 0
+
+    def load_pretrained_backbone(self) -> bool:
+        """Load the ImageNet weights into an EfficientNet backbone (when ``config.pretrained``
+        and the ``pretrained`` extra is installed); returns whether weights were loaded."""
+        if self.config.backbone != "efficientnet_lite0" or not self.config.pretrained:
+            return False
+        self.frozen_batch_norm = load_pretrained_features(self.backbone)
+        return self.frozen_batch_norm
+
+    def train(self, mode: bool = True) -> MonocularDetector:
+        """Training mode, except that pretrained BatchNorm keeps its stored statistics."""
+        super().train(mode)
+        if mode and self.frozen_batch_norm:
+            freeze_batch_norm(self.backbone)
+        return self
 
     def forward(self, image: Float[Tensor, "B 3 H W"]) -> dict[str, Tensor]:
         """Raw head outputs, each (B, channels, H / 4, W / 4); H and W multiples of 32."""

@@ -31,6 +31,7 @@ from jaxtyping import Float, Int64
 from torch import Tensor
 
 from vsrd.detector.config import OUTPUT_STRIDE, DecodeConfig, ModelConfig, TargetConfig
+from vsrd.detector.label_filter import ignore_map, select_targets
 from vsrd.geometry import project_points
 
 HEAD_CHANNELS_FIXED: dict[str, int] = {
@@ -238,12 +239,14 @@ def encode_targets(
 ) -> dict[str, Tensor]:
     """Targets of one image (all objects after augmentation, camera frame, input pixels).
 
-    Objects nearer than ``config.near`` or with a 2D box side under ``config.min_box_side`` are
-    left out; at most ``config.max_objects`` are kept, nearest first. A projected centre outside
-    the image is clamped to the border cell and the offset carries the rest.
+    Targets are chosen by :func:`~vsrd.detector.label_filter.select_targets` (the rest are
+    left out or become ignore regions); at most ``config.max_objects`` are kept, nearest first.
+    A projected centre outside the image (allowed with ``centre_in_image`` off) is clamped to
+    the border cell and the offset carries the rest.
 
     Returns (K = ``config.max_objects``, Hc, Wc = input size / 4):
-        ``heatmap`` (1, Hc, Wc) Gaussian peaks (max-merged), ``mask`` (K,) bool,
+        ``heatmap`` (1, Hc, Wc) Gaussian peaks (max-merged), ``ignore`` (1, Hc, Wc) 1 on cells
+        the heatmap loss leaves out, ``mask`` (K,) bool,
         ``indices`` (K,) flat cell index, ``cell`` (K, 2) integer cell (x, y) as float,
         ``offset`` (K, 2) cells, ``depth`` (K,) network depth (``z f_ref / fx``),
         ``centre`` (K, 3), ``size`` (K, 3), ``yaw`` (K,), ``alpha`` (K,),
@@ -258,13 +261,14 @@ def encode_targets(
     box2d, confidence, intrinsics = box2d.to(dtype), confidence.to(dtype), intrinsics.to(dtype)
 
     sides = torch.stack([box2d[:, 2] - box2d[:, 0], box2d[:, 3] - box2d[:, 1]], dim=-1)
-    usable = (centre[:, 2] > config.near) & (sides.amin(dim=-1) >= config.min_box_side)
+    usable, ignored = select_targets(centre, size, yaw, box2d, intrinsics, input_size, config)
     order = torch.argsort(centre[:, 2])
     order = order[usable[order]][:capacity]
     count = int(order.numel())
 
     targets = {
         "heatmap": torch.zeros(1, cells_h, cells_w, dtype=dtype),
+        "ignore": ignore_map(box2d[ignored], (cells_h, cells_w))[None],
         "mask": torch.zeros(capacity, dtype=torch.bool),
         "indices": torch.zeros(capacity, dtype=torch.long),
         "cell": torch.zeros(capacity, 2, dtype=dtype),
@@ -304,6 +308,7 @@ def encode_targets(
         min=config.heatmap_sigma_min
     )
     targets["heatmap"][0] = draw_gaussians(cell, sigma, (cells_h, cells_w))
+    targets["ignore"][0][targets["heatmap"][0] > 0.5] = 0.0  # a target's peak is never ignored
 
     kept = slice(0, count)
     targets["mask"][kept] = True

@@ -115,7 +115,8 @@ def train_detector(
         find_labelled_frames(sequences, labels_root), train.fraction, train.fraction_seed
     )
     dataset = DetectionDataset(
-        sequences, frames, config.input, config.model, config.targets, config.augment, train.seed
+        sequences, frames, config.input, config.model, config.targets, config.augment, train.seed,
+        cache_images=train.cache_images,
     )
     if process.is_main:
         log.info("training on %d frames, input %dx%d", len(frames), *dataset.input_size)
@@ -144,12 +145,17 @@ def train_detector(
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         step, epoch = int(state["step"]), int(state.get("epoch", 0))
+        model.frozen_batch_norm = bool(state.get("frozen_batch_norm", False))
         if process.is_main:
             log.info("resuming %s at step %d", checkpoint_path, step)
     elif init is not None:
-        model.load_state_dict(read_checkpoint(init)["model"])
+        state = read_checkpoint(init)
+        model.load_state_dict(state["model"])
+        model.frozen_batch_norm = bool(state.get("frozen_batch_norm", False))
         if process.is_main:
             log.info("initialised from %s", init)
+    elif model.load_pretrained_backbone() and process.is_main:
+        log.info("backbone initialised from the EfficientNet-Lite0 ImageNet weights")
 
     if process.is_main:
         out.mkdir(parents=True, exist_ok=True)
@@ -197,7 +203,8 @@ def train_detector(
         if process.is_main and (step % train.checkpoint_every == 0 or step == train.steps):
             save_checkpoint(
                 checkpoint_path,
-                checkpoint_state(model, config, step, optimizer, scheduler, {"epoch": epoch}),
+                checkpoint_state(model, config, step, optimizer, scheduler,
+                                 {"epoch": epoch, "frozen_batch_norm": model.frozen_batch_norm}),
             )
     progress.close()
     if process.world_size > 1:

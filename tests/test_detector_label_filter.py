@@ -1,0 +1,76 @@
+"""The label filter: which cars become targets, which become ignore regions, and what the
+heatmap loss does with them."""
+
+import torch
+
+from vsrd.detector.config import LossConfig, ModelConfig, TargetConfig
+from vsrd.detector.label_filter import ignore_map, select_targets, visible_fraction
+from vsrd.detector.loss import focal_heatmap_loss
+from vsrd.detector.targets import encode_targets
+from vsrd.geometry import box_corners, projected_box_2d
+
+MODEL = ModelConfig.tiny()
+INTRINSICS = torch.tensor([[120.0, 0.0, 95.5], [0.0, 118.0, 30.0], [0.0, 0.0, 1.0]])
+INPUT_SIZE = (192, 64)
+
+
+def cars() -> tuple[torch.Tensor, ...]:
+    """Four cars: a clear one, one whose centre projects right of the image (cut by the border,
+    1.8 m away), a far one a few pixels tall, and one hidden but for a sliver."""
+    centre = torch.tensor([[1.0, 0.7, 9.0], [3.5, 0.7, 1.8], [-2.0, 0.7, 70.0], [-3.0, 0.8, 14.0]])
+    size = torch.tensor([[4.2, 1.6, 1.8], [4.2, 1.6, 1.8], [4.2, 1.6, 1.8], [3.6, 1.55, 1.7]])
+    yaw = torch.tensor([0.4, 0.0, 1.0, -2.5])
+    box2d, _ = projected_box_2d(box_corners(centre, size, yaw), INTRINSICS.expand(4, 3, 3), INPUT_SIZE)
+    box2d[3, 2] = box2d[3, 0] + 3.0  # only a 3-px wide sliver of the last car is visible
+    return centre, size, yaw, box2d
+
+
+def test_default_filter_keeps_the_clear_car_and_ignores_the_rest():
+    centre, size, yaw, box2d = cars()
+    config = TargetConfig(near=1.0)  # so the near car is excluded by its centre, not its depth
+    target, ignored = select_targets(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, config)
+    assert target.tolist() == [True, False, False, False]
+    assert ignored.tolist() == [False, True, True, True]
+
+
+def test_visible_fraction_is_one_for_a_full_box_and_small_for_a_sliver():
+    centre, size, yaw, box2d = cars()
+    fraction = visible_fraction(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE)
+    assert abs(float(fraction[0]) - 1.0) < 1e-4
+    assert float(fraction[3]) < 0.25
+
+
+def test_unfiltered_rule_keeps_every_car_and_ignores_nothing():
+    centre, size, yaw, box2d = cars()
+    box2d[3, 2] = box2d[3, 0] + 3.0
+    target, ignored = select_targets(
+        centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, TargetConfig.unfiltered()
+    )
+    assert target.tolist() == [True, True, True, True]
+    assert not ignored.any()
+
+
+def test_ignore_regions_cover_the_boxes_of_ignored_cars_but_never_a_target_peak():
+    centre, size, yaw, box2d = cars()
+    targets = encode_targets(centre, size, yaw, box2d, torch.ones(4), INTRINSICS, INPUT_SIZE, MODEL,
+                             TargetConfig())
+    assert int(targets["mask"].sum()) == 1
+    ignore, heatmap = targets["ignore"][0], targets["heatmap"][0]
+    sliver = ignore_map(box2d[3:4], ignore.shape)
+    assert sliver.sum() > 0
+    overlap = (sliver > 0) & (heatmap < 0.5)
+    assert bool((ignore[overlap] == 1).all())
+    assert float(ignore[heatmap == 1].sum()) == 0.0
+
+
+def test_heatmap_loss_adds_nothing_for_confident_predictions_inside_ignore_regions():
+    heatmap = torch.zeros(1, 1, 8, 8)
+    heatmap[0, 0, 2, 2] = 1.0
+    logits = torch.full((1, 1, 8, 8), -8.0)
+    logits[0, 0, 2, 2] = 8.0
+    clean = focal_heatmap_loss(logits, heatmap, LossConfig())
+    logits[0, 0, 5:7, 5:7] = 6.0  # fires on an ignored car
+    ignore = torch.zeros(1, 1, 8, 8)
+    ignore[0, 0, 5:7, 5:7] = 1.0
+    assert float(focal_heatmap_loss(logits, heatmap, LossConfig())) > float(clean) + 1.0
+    assert abs(float(focal_heatmap_loss(logits, heatmap, LossConfig(), ignore)) - float(clean)) < 1e-6
