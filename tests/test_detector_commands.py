@@ -7,41 +7,60 @@ import torch
 import tyro
 
 from vsrd.commands.detect import Detect
+from vsrd.cli import parse
 from vsrd.commands.train import Train
+from vsrd.detector.recipes import RECIPES
 from vsrd.detector.checkpoint import load_detector
-from vsrd.detector.config import ModelConfig
 
 REQUIRED = ["--root", "data", "--sequences", "a", "b", "--labels", "labels"]
 
 
 def test_train_flags_override_the_configuration():
-    command = tyro.cli(Train, args=[*REQUIRED, "--no-confidence-weighting", "--fraction", "0.25",
-                                    "--steps", "7", "--image-scale", "0.5", "--backbone", "tiny",
-                                    "--init", "pre.pt"])
-    detector, train = command.resolved()
+    command = parse(["train", *REQUIRED, "--no-confidence-weighting", "--fraction", "0.25",
+                     "--steps", "7", "--detector.input.image-scale", "0.5",
+                     "--detector.model.backbone", "resnet", "--init", "pre.pt", "--no-progress"])
+    assert isinstance(command, Train)
     assert command.sequences == ("a", "b") and command.init == Path("pre.pt")
-    assert train.confidence_weighting is False and train.fraction == 0.25 and train.steps == 7
-    assert detector.input.image_scale == 0.5
-    assert detector.model == ModelConfig.tiny()
+    assert command.train.confidence_weighting is False and command.train.fraction == 0.25
+    assert command.train.steps == 7 and command.train.progress is False
+    assert command.detector.input.image_scale == 0.5
+    assert command.detector.model.backbone == "resnet"
 
 
-def test_train_defaults_weight_by_confidence_and_use_every_frame():
-    detector, train = tyro.cli(Train, args=REQUIRED).resolved()
-    assert train.confidence_weighting is True and train.fraction == 1.0
-    assert detector.model == ModelConfig()
-    assert detector.model.size_min == (3.0, 1.5, 1.5) and detector.model.size_max == (5.0, 2.0, 2.0)
+def test_train_defaults_are_the_gpu_recipe_with_a_pretrained_backbone():
+    command = parse(["train", *REQUIRED])
+    assert command.recipe == "gpu"
+    assert command.train == RECIPES["gpu"].train and command.detector == RECIPES["gpu"].detector
+    assert command.train.confidence_weighting is True and command.train.fraction == 1.0
+    model = command.detector.model
+    assert model.backbone == "efficientnet_lite0" and model.pretrained
+    assert model.size_min == (3.0, 1.5, 1.5) and model.size_max == (5.0, 2.0, 2.0)
+    assert command.detector.input.image_scale == 1.0
 
 
-def test_custom_backbone_takes_the_model_flags():
-    detector, _ = tyro.cli(Train, args=[*REQUIRED, "--backbone", "custom",
-                                        "--detector.model.neck-channels", "24"]).resolved()
-    assert detector.model.neck_channels == 24
+def test_cpu_recipe_sets_the_defaults_and_explicit_flags_still_win():
+    command = parse(["train", *REQUIRED, "--recipe", "cpu"])
+    assert command.recipe == "cpu" and command.train == RECIPES["cpu"].train
+    assert command.detector.input.image_scale == RECIPES["cpu"].detector.input.image_scale != 1.0
+    overridden = parse(["train", "--recipe=cpu", *REQUIRED, "--steps", "3",
+                        "--detector.input.image-scale", "1.0"])
+    assert overridden.train.steps == 3 and overridden.train.batch_size == RECIPES["cpu"].train.batch_size
+    assert overridden.detector.input.image_scale == 1.0
+
+
+def test_train_from_recipe_for_python_callers():
+    command = Train.from_recipe("cpu", Path("data"), ("a",), Path("labels"), out=Path("o"))
+    assert command.train == RECIPES["cpu"].train and command.out == Path("o")
+    with pytest.raises(ValueError, match="unknown recipe"):
+        Train.from_recipe("tpu", Path("data"), ("a",), Path("labels"))
 
 
 def test_detect_parses_its_flags():
     command = tyro.cli(Detect, args=["--ckpt", "x.pt", "--root", "r", "--sequences", "s", "--out", "o",
                                      "--score-threshold", "0.2"])
-    assert command.score_threshold == 0.2 and command.device == "auto"
+    assert command.score_threshold == 0.2 and command.device == "auto" and command.progress
+    assert parse(["detect", "--ckpt", "x.pt", "--root", "r", "--sequences", "s", "--out", "o",
+                  "--no-progress"]).progress is False
 
 
 def test_missing_and_foreign_checkpoints_fail_with_the_path(tmp_path):

@@ -26,6 +26,11 @@ from vsrd.detector.train import learning_rate_factor, train_detector
 from vsrd.evaluation import Difficulty, EvaluationConfig, evaluate_directories
 
 TINY = DetectorConfig(model=ModelConfig.tiny())
+TINY_FLAGS = ["--detector.model.backbone", "resnet", "--detector.model.stem-channels", "8",
+              "--detector.model.stage-channels", "8", "16", "16", "32",
+              "--detector.model.blocks-per-stage", "1", "--detector.model.neck-channels", "16",
+              "--detector.model.head-channels", "16", "--detector.model.group-norm-groups", "4"]
+"""Command-line flags of ModelConfig.tiny()."""
 EASY_SCENE = ToySceneConfig(cars_per_frame=(1, 2), depth_range=(7.0, 18.0), lateral_range=(-5.0, 5.0))
 
 
@@ -145,8 +150,8 @@ def test_learning_rate_warms_up_then_decays_to_the_final_fraction():
 def test_detect_writes_valid_kitti_files_through_the_cli(toy, tmp_path):
     root, labels = toy
     main(["train", "--root", str(root), "--sequences", "toy0", "--labels", str(labels),
-          "--out", str(tmp_path / "run"), "--steps", "2", "--batch-size", "2", "--backbone", "tiny",
-          "--workers", "0", "--optimisation.no-progress"])
+          "--out", str(tmp_path / "run"), "--steps", "2", "--batch-size", "2", *TINY_FLAGS,
+          "--workers", "0", "--no-progress"])
     main(["detect", "--ckpt", str(tmp_path / "run" / "last.pt"), "--root", str(root),
           "--sequences", "toy0", "--out", str(tmp_path / "pred"), "--score-threshold", "0.0",
           "--device", "cpu"])
@@ -203,8 +208,7 @@ def test_ddp_under_torchrun_on_cpu_trains_and_checkpoints(toy, tmp_path):
     completed = subprocess.run(
         [torchrun, "--standalone", "--nproc_per_node", "2", "-m", "vsrd", "train", "--root", str(root),
          "--sequences", "toy0", "--labels", str(labels), "--out", str(tmp_path / "run"), "--steps", "2",
-         "--batch-size", "2", "--backbone", "tiny", "--workers", "0", "--optimisation.no-progress",
-         "--optimisation.log-every", "1"],
+         "--batch-size", "2", *TINY_FLAGS, "--workers", "0", "--no-progress", "--log-every", "1"],
         capture_output=True, text=True, env=environment, timeout=300,
     )
     assert completed.returncode == 0, completed.stderr[-2000:]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import logging
+import sys
 from typing import Annotated, Any, Union
 
 import tyro
@@ -21,7 +22,9 @@ COMMANDS: tuple[tuple[str, str, str], ...] = (
 """(subcommand, module, dataclass with a ``run()`` method)."""
 
 
-def _command_types() -> list[Any]:
+def _command_types(argv: list[str]) -> list[Any]:
+    """Each command as a tyro subcommand; a command with a ``cli_default(argv)`` classmethod
+    (``train``: its ``--recipe``) takes its defaults from it."""
     types = []
     for name, module_name, class_name in COMMANDS:
         try:
@@ -31,18 +34,26 @@ def _command_types() -> list[Any]:
                 continue
             raise
         command = getattr(module, class_name)
-        types.append(Annotated[command, tyro.conf.subcommand(name)])
+        if hasattr(command, "cli_default"):
+            marker = tyro.conf.subcommand(name, default=command.cli_default(argv))
+        else:
+            marker = tyro.conf.subcommand(name)
+        types.append(Annotated[command, marker])
     return types
 
 
-def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``vsrd`` console script."""
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    types = _command_types()
-    command = tyro.cli(
+def parse(argv: list[str] | None = None) -> Any:
+    """The command (a dataclass with ``run()``) that ``argv`` (default: ``sys.argv[1:]``) names."""
+    types = _command_types(sys.argv[1:] if argv is None else list(argv))
+    return tyro.cli(
         Union[tuple(types)] if len(types) > 1 else types[0],  # type: ignore[valid-type]
         args=argv,
         prog="vsrd",
         description="vsrd: 3D car labels from 2D instance masks of posed videos (VSRD, CVPR 2024).",
     )
-    command.run()
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point of the ``vsrd`` console script."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    parse(argv).run()

@@ -13,6 +13,8 @@ import torch
 class Detect:
     """Detect cars in every frame of SEQUENCES and write OUT/<sequence>/<frame:010d>.txt.
 
+    Needs only the images and the camera intrinsics of each sequence (no poses, no masks).
+
     Each line is a KITTI label with a 16th column, the score (centre score x predicted
     confidence); `vsrd evaluate` reads these files.
     """
@@ -20,9 +22,10 @@ class Detect:
     ckpt: Path
     """Checkpoint written by `vsrd train` (OUT/last.pt)."""
     root: Path
-    """Dataset root: a KITTI-360 root (with --sequences) or a folder holding plain sequence folders."""
+    """A folder holding image folders (ROOT/<sequence>/intrinsics.txt and images/<frame>.png;
+    no poses or masks needed), plain sequence folders, or a KITTI-360 root."""
     sequences: tuple[str, ...]
-    """Sequence names to run on."""
+    """Sequence (folder) names to run on."""
     out: Path
     """Prediction folder."""
     batch_size: int = 4
@@ -31,11 +34,12 @@ class Detect:
     """Drop detections scoring below this (default: the checkpoint's decode setting)."""
     device: str = "auto"
     """'auto' (GPU if present), 'cpu' or 'cuda[:i]'."""
+    progress: bool = True
+    """Show a progress bar."""
 
     def run(self) -> None:
-        from vsrd.data.folder import open_sequence
         from vsrd.detector.checkpoint import load_detector
-        from vsrd.detector.infer import detect_sequence, write_detections
+        from vsrd.detector.infer import detect_sequence, open_for_detection, write_detections
 
         device = self.device
         if device == "auto":
@@ -46,9 +50,9 @@ class Detect:
                 config, decode=dataclasses.replace(config.decode, score_threshold=self.score_threshold)
             )
         for name in self.sequences:
-            sequence = open_sequence(self.root, name)
+            sequence = open_for_detection(self.root, name)
             detections = detect_sequence(
-                model, config, sequence, batch_size=self.batch_size, device=device, progress=True
+                model, config, sequence, batch_size=self.batch_size, device=device, progress=self.progress
             )
             boxes = write_detections(self.out, sequence.name, detections)
             print(f"{sequence.name}: {boxes} boxes in {len(detections)} frames -> {self.out / sequence.name}")

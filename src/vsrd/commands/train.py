@@ -3,18 +3,15 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal
+from typing import Annotated, Any
 
-from vsrd.detector.config import DetectorConfig, ModelConfig, TrainConfig
+import tyro
 
-BACKBONES: dict[str, ModelConfig] = {
-    "base": ModelConfig(),
-    "small": ModelConfig.small(),
-    "tiny": ModelConfig.tiny(),
-}
-"""Named network widths; ``custom`` uses ``--detector.model.*`` as given."""
+from vsrd.detector.config import DetectorConfig, TrainConfig
+from vsrd.detector.recipes import RECIPES, RecipeName, recipe
 
 
 @dataclass(frozen=True)
@@ -23,7 +20,9 @@ class Train:
 
     Labels with a 16th column (pseudo labels from `vsrd autolabel`) weight each instance's
     regression loss by that confidence; 15-column ground truth has confidence 1. Rerunning with
-    the same --out resumes from OUT/last.pt. Under torchrun it trains with DDP.
+    the same --out resumes from OUT/last.pt. Under torchrun it trains with DDP. --recipe picks
+    the defaults of every other flag (gpu: full resolution; cpu: a quarter of it, see
+    vsrd.detector.recipes); flags given on the command line override them.
     """
 
     root: Path
@@ -36,54 +35,51 @@ class Train:
     """Output folder: last.pt (checkpoint), log.csv (scalars), config.json."""
     init: Path | None = None
     """Start from this checkpoint's weights (e.g. pre-trained on pseudo labels) with a fresh optimiser."""
-    fraction: float = 1.0
-    """Train on this deterministic fraction of the labelled frames (semi-supervised fine-tuning)."""
-    confidence_weighting: bool = True
-    """Multiply each instance's regression loss by its label confidence (--no-confidence-weighting: all 1)."""
-    steps: int = 20000
-    """Optimiser steps."""
-    batch_size: int = 8
-    """Images per step per process."""
-    learning_rate: float = 1e-3
-    """Peak AdamW learning rate (warm-up, then cosine decay)."""
-    image_scale: float = 1.0
-    """Resize images by this factor (0.5 = half resolution)."""
-    backbone: Literal["base", "small", "tiny", "custom"] = "base"
-    """Network width preset; 'custom' takes --detector.model.* as given."""
-    workers: int = 2
-    """DataLoader worker processes."""
-    seed: int = 0
-    """Seed of weights, augmentation, shuffling."""
-    detector: DetectorConfig = field(default_factory=DetectorConfig)
-    """Every further constant of the network, targets, losses, augmentation and decoding."""
-    optimisation: TrainConfig = field(default_factory=TrainConfig)
-    """Further optimisation settings (the flags above override their fields of the same name)."""
+    recipe: RecipeName = "gpu"
+    """Defaults of the flags below: gpu (full resolution) or cpu (a quarter of it, minutes per run)."""
+    detector: DetectorConfig = field(default_factory=lambda: RECIPES["gpu"].detector)
+    """The network, input, targets, losses, augmentation and decoding."""
+    train: Annotated[TrainConfig, tyro.conf.OmitArgPrefixes] = field(
+        default_factory=lambda: RECIPES["gpu"].train
+    )
+    """Optimisation: --steps, --batch-size, --learning-rate, --fraction, --no-confidence-weighting, ..."""
 
-    def resolved(self) -> tuple[DetectorConfig, TrainConfig]:
-        """The detector and training configuration this command runs with."""
-        model = self.detector.model if self.backbone == "custom" else BACKBONES[self.backbone]
-        detector = dataclasses.replace(
-            self.detector,
-            model=model,
-            input=dataclasses.replace(self.detector.input, image_scale=self.image_scale),
-        )
-        train = dataclasses.replace(
-            self.optimisation,
-            steps=self.steps,
-            batch_size=self.batch_size,
-            learning_rate=self.learning_rate,
-            fraction=self.fraction,
-            confidence_weighting=self.confidence_weighting,
-            workers=self.workers,
-            seed=self.seed,
-        )
-        return detector, train
+    @classmethod
+    def cli_default(cls, argv: Sequence[str]) -> Train:
+        """The defaults the command line starts from: those of the ``--recipe`` named in ``argv``
+        (required fields stay required)."""
+        name = "gpu"
+        for index, arg in enumerate(argv):
+            if arg == "--recipe" and index + 1 < len(argv):
+                name = argv[index + 1]
+            elif arg.startswith("--recipe="):
+                name = arg.split("=", 1)[1]
+        chosen_name = name if name in RECIPES else "gpu"
+        chosen = recipe(chosen_name)
+        values = {field.name: field.default for field in dataclasses.fields(cls)
+                  if field.default is not dataclasses.MISSING}
+        values.update(root=tyro.MISSING, sequences=tyro.MISSING, labels=tyro.MISSING,
+                      recipe=chosen_name, detector=chosen.detector, train=chosen.train)
+        # tyro.MISSING marks the required flags; set without __init__, whose runtime type
+        # check (beartype in the tests) would reject the placeholder.
+        default = object.__new__(cls)
+        for key, value in values.items():
+            object.__setattr__(default, key, value)
+        return default
+
+    @classmethod
+    def from_recipe(cls, name: str, root: Path, sequences: tuple[str, ...], labels: Path,
+                    **fields: Any) -> Train:
+        """The command with the named recipe's defaults (for Python callers)."""
+        chosen = recipe(name)
+        values: dict[str, Any] = {"recipe": name, "detector": chosen.detector, "train": chosen.train}
+        values.update(fields)
+        return cls(root=root, sequences=sequences, labels=labels, **values)
 
     def run(self) -> None:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.train import train_detector
 
-        detector, train = self.resolved()
         sequences = [open_sequence(self.root, name) for name in self.sequences]
-        path = train_detector(sequences, self.labels, self.out, detector, train, init=self.init)
+        path = train_detector(sequences, self.labels, self.out, self.detector, self.train, init=self.init)
         print(f"checkpoint: {path}")

@@ -79,3 +79,50 @@ def write_detections(out: Path, sequence: str, detections: dict[int, list[KittiO
         write_kitti_labels(label_path(out, sequence, frame), objects)
         total += len(objects)
     return total
+
+
+def read_image_folder(folder: Path, name: str | None = None) -> Sequence:
+    """An image-only sequence for detection: ``folder/intrinsics.txt`` (3x3, row-major) and
+    ``folder/images/<frame>.png|jpg``; no poses, no instance maps.
+
+    Every image is a frame (indices: the file stems' integers). Only :meth:`Sequence.image`,
+    ``intrinsics``, ``image_size`` and ``frame_indices`` are usable: the frames' poses are NaN
+    and their instance paths do not exist.
+    """
+    from PIL import Image
+
+    from vsrd.data.folder import IMAGE_SUFFIXES, read_intrinsics
+    from vsrd.data.sequence import DataError, Frame
+
+    folder = Path(folder)
+    intrinsics = read_intrinsics(folder / "intrinsics.txt")
+    images = folder / "images"
+    if not images.is_dir():
+        raise DataError(f"missing directory: {images}")
+    paths = {
+        int(path.stem): path for path in sorted(images.iterdir())
+        if path.suffix.lower() in IMAGE_SUFFIXES and path.stem.isdigit()
+    }
+    if not paths:
+        raise DataError(f"{images}: no <frame>.png or .jpg image")
+    no_pose = np.full((4, 4), np.nan)
+    frames = [Frame(index, path, folder / "no_instances" / path.name, no_pose) for index, path in paths.items()]
+    with Image.open(frames[0].image_path) as first:
+        image_size = first.size
+
+    def no_instances(raw: np.ndarray) -> tuple[np.ndarray, dict[int, str]]:
+        raise DataError(f"{folder}: an image-only folder has no instance maps")
+
+    return Sequence(name or folder.name, intrinsics, image_size, frames, no_instances)
+
+
+def open_for_detection(root: Path, sequence: str | None) -> Sequence:
+    """``root/sequence`` (or ``root``) as an image-only folder when it holds ``intrinsics.txt``
+    and ``images/`` (poses and masks are not needed to detect), else any layout
+    :func:`vsrd.data.folder.open_sequence` reads (KITTI-360)."""
+    from vsrd.data.folder import open_sequence
+
+    folder = Path(root) / sequence if sequence else Path(root)
+    if (folder / "intrinsics.txt").is_file() and (folder / "images").is_dir():
+        return read_image_folder(folder)
+    return open_sequence(root, sequence)

@@ -1,0 +1,51 @@
+"""Training recipes: the network, input size and optimisation that ``vsrd train`` starts from.
+
+- ``gpu`` (the default of ``vsrd train``): full-resolution KITTI-360 (1408x376), pretrained
+  EfficientNet-Lite0, batch 16, 20,000 steps, AdamW 1e-3 with 500 warm-up steps, default
+  augmentation, 4 loader workers, bfloat16 autocast. **Not measured** (no GPU was lent to this
+  project's benchmark); its sizes follow the CenterNet / MonoFlex family's usual budgets.
+- ``cpu``: what trains on a 2-core CPU in tens of minutes: inputs a quarter of KITTI-360's full
+  resolution (``image_scale=0.25``: 352x94, padded to 352x96; the benchmark's half-resolution
+  synthetic data uses 0.5 for the same input size), pretrained EfficientNet-Lite0, batch 4,
+  AdamW 1e-3, 1,000 steps, decoded images cached in memory and loaded in the main process.
+  Chosen by measurement on the synthetic benchmark (``bench/detector.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from vsrd.detector.config import DetectorConfig, InputConfig, TrainConfig
+
+RecipeName = Literal["gpu", "cpu"]
+
+
+@dataclass(frozen=True)
+class Recipe:
+    """Defaults of one training setting."""
+
+    detector: DetectorConfig = field(default_factory=DetectorConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+
+RECIPES: dict[str, Recipe] = {
+    "gpu": Recipe(
+        detector=DetectorConfig(input=InputConfig(image_scale=1.0)),
+        train=TrainConfig(steps=20000, batch_size=16, learning_rate=1e-3, warmup_steps=500,
+                          workers=4, checkpoint_every=1000),
+    ),
+    "cpu": Recipe(
+        detector=DetectorConfig(input=InputConfig(image_scale=0.25)),
+        train=TrainConfig(steps=1000, batch_size=4, learning_rate=1e-3, warmup_steps=50,
+                          workers=0, cache_images=True, log_every=25, checkpoint_every=250),
+    ),
+}
+"""Recipe name -> defaults; the first is the default of ``vsrd train``."""
+
+
+def recipe(name: str) -> Recipe:
+    """The named recipe; a clear error for an unknown name."""
+    if name not in RECIPES:
+        raise ValueError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPES)}")
+    return RECIPES[name]
