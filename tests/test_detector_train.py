@@ -12,7 +12,7 @@ from vsrd.cli import main
 from vsrd.data.folder import open_sequence
 from vsrd.data.kitti_labels import kitti_object_from_box, read_kitti_labels, write_kitti_labels
 from vsrd.detector.checkpoint import load_detector, read_checkpoint
-from vsrd.detector.config import AugmentConfig, DetectorConfig, ModelConfig, TrainConfig
+from vsrd.detector.config import AugmentConfig, DetectorConfig, ModelConfig, TargetConfig, TrainConfig
 from vsrd.detector.dataset import (
     DetectionDataset,
     find_labelled_frames,
@@ -179,7 +179,7 @@ def test_overfitting_a_tiny_toy_set_lifts_ap(tmp_path):
     train = TrainConfig(steps=250, batch_size=4, workers=0, log_every=50, warmup_steps=20,
                         learning_rate=3e-3, progress=False)
     every_box = EvaluationConfig(metrics=("bev",), overlaps=(0.5,), recall_sets=("AP40",),
-                                 difficulties=(Difficulty("all", 0.0, 3, 1.0),))
+                                 difficulties=(Difficulty("all", TargetConfig().min_box_height, 3, 1.0),))
 
     def bev_ap(run: Path) -> float:
         model, loaded = load_detector(run)

@@ -2,9 +2,14 @@
 
 A CenterNet-style detector of the MonoFlex/MonoDLE family in plain PyTorch:
 
-- :mod:`~vsrd.detector.model`: small ResNet (GroupNorm) + top-down neck to stride 4 + heads
+- :mod:`~vsrd.detector.model`: backbone (EfficientNet-Lite0 with ImageNet weights from the
+  ``pretrained`` extra, :mod:`~vsrd.detector.efficientnet`, or a from-scratch GroupNorm ResNet)
+  + top-down neck to stride 4 + heads
   (heatmap of projected 3D centres, 2D box, centre offset, log depth with uncertainty,
   dimensions as a sigmoid lerp in the paper's car range, multibin alpha, confidence).
+- :mod:`~vsrd.detector.label_filter`: which labelled cars are targets and which are ignore
+  regions (the same rule for pseudo labels and ground truth).
+- :mod:`~vsrd.detector.recipes`: the ``gpu`` (default) and ``cpu`` training recipes.
 - :mod:`~vsrd.detector.targets`: label -> target encoding and head -> box decoding
   (yaw = alpha + atan2(x, z) of the decoded centre: through the viewing ray).
 - :mod:`~vsrd.detector.loss`: focal heatmap loss (unweighted) + MonoDIS disentangled corner

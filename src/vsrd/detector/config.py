@@ -164,12 +164,28 @@ class InputConfig:
     image_scale: float = 1.0
     """Images are resized by this factor (0.5 = half resolution), then padded to a multiple of
     :data:`SIZE_MULTIPLE`."""
-    mean: tuple[float, float, float] = (127 / 255, 127 / 255, 127 / 255)
-    """RGB mean subtracted from images in [0, 1]: the [-1, 1] input range the EfficientNet-Lite
-    ImageNet weights were trained with (measured: their stem BatchNorm statistics match this
-    range, not the torchvision mean / std)."""
-    std: tuple[float, float, float] = (128 / 255, 128 / 255, 128 / 255)
-    """RGB standard deviation images in [0, 1] are divided by."""
+    mean: tuple[float, float, float] | None = None
+    """RGB mean subtracted from images in [0, 1]; None: the backbone's (:func:`resolve_input`)."""
+    std: tuple[float, float, float] | None = None
+    """RGB standard deviation images in [0, 1] are divided by; None: the backbone's."""
+
+
+IMAGENET_MEAN_STD = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
+"""The usual ImageNet normalisation: the from-scratch ResNet's (it learned faster with it on the
+toy overfit test than with the [-1, 1] range)."""
+LITE_MEAN_STD = ((127 / 255,) * 3, (128 / 255,) * 3)
+"""The [-1, 1] input range the EfficientNet-Lite ImageNet weights were trained with (measured:
+their stem BatchNorm statistics match it, not the ImageNet mean / std)."""
+
+
+def resolve_input(config: InputConfig, model: ModelConfig) -> InputConfig:
+    """``config`` with the backbone's normalisation filled in where ``mean`` / ``std`` are None."""
+    mean, std = LITE_MEAN_STD if model.backbone == "efficientnet_lite0" else IMAGENET_MEAN_STD
+    return dataclasses.replace(
+        config,
+        mean=mean if config.mean is None else config.mean,
+        std=std if config.std is None else config.std,
+    )
 
 
 SIZE_MULTIPLE = 32
@@ -264,9 +280,6 @@ def detector_config_from_dict(data: dict[str, Any]) -> DetectorConfig:
         if name == "model":
             values.setdefault("backbone", "resnet")  # checkpoints from before the choice
             values.setdefault("pretrained", False)
-        if name == "input":  # checkpoints from before the [-1, 1] default
-            values.setdefault("mean", (0.485, 0.456, 0.406))
-            values.setdefault("std", (0.229, 0.224, 0.225))
         for key, value in list(values.items()):
             if isinstance(value, list):
                 values[key] = tuple(value)

@@ -19,7 +19,7 @@ from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.sequence import Sequence
 from vsrd.detector.augment import ImageTransform, padded_size, random_transform
-from vsrd.detector.config import AugmentConfig, InputConfig, ModelConfig, TargetConfig
+from vsrd.detector.config import AugmentConfig, InputConfig, ModelConfig, TargetConfig, resolve_input
 from vsrd.detector.targets import encode_targets
 
 log = logging.getLogger(__name__)
@@ -106,7 +106,8 @@ def select_fraction(
 
 
 def normalise_image(image: np.ndarray, config: InputConfig) -> torch.Tensor:
-    """(H, W, 3) uint8 RGB -> (3, H, W) float32, mean-subtracted and scaled."""
+    """(H, W, 3) uint8 RGB -> (3, H, W) float32, mean-subtracted and scaled (``config`` after
+    :func:`~vsrd.detector.config.resolve_input`)."""
     pixels = torch.from_numpy(np.ascontiguousarray(image)).float().div_(255)
     mean = torch.tensor(config.mean).view(1, 1, 3)
     std = torch.tensor(config.std).view(1, 1, 3)
@@ -141,7 +142,7 @@ class DetectionDataset(Dataset):
             raise ValueError("no labelled frames to train on")
         self.sequences = sequences
         self.frames = frames
-        self.input_config = input_config
+        self.input_config = resolve_input(input_config, model_config)
         self.model_config = model_config
         self.target_config = target_config
         self.augment = augment

@@ -17,7 +17,7 @@ from tqdm import tqdm
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels
 from vsrd.data.sequence import Sequence
 from vsrd.detector.augment import ImageTransform, inference_transform
-from vsrd.detector.config import DetectorConfig
+from vsrd.detector.config import DetectorConfig, resolve_input
 from vsrd.detector.dataset import label_path, mean_fill, normalise_image
 from vsrd.detector.model import MonocularDetector
 from vsrd.detector.targets import Detections, decode_detections
@@ -58,12 +58,13 @@ def detect_sequence(
     frames = sequence.frame_indices if frames is None else list(frames)
     transform = inference_transform(sequence.image_size, config.input.image_scale)
     intrinsics = torch.from_numpy(transform.intrinsics(sequence.intrinsics)).float().to(device)
-    fill = mean_fill(config.input)
+    input_config = resolve_input(config.input, config.model)
+    fill = mean_fill(input_config)
     results: dict[int, list[KittiObject]] = {}
     chunks = [frames[i : i + batch_size] for i in range(0, len(frames), batch_size)]
     for chunk in tqdm(chunks, desc=sequence.name, disable=not progress, dynamic_ncols=True):
         images = torch.stack(
-            [normalise_image(transform.image(sequence.image(f), fill), config.input) for f in chunk]
+            [normalise_image(transform.image(sequence.image(f), fill), input_config) for f in chunk]
         ).to(device)
         outputs = model(images)
         camera = intrinsics[None].expand(len(chunk), -1, -1)
