@@ -92,8 +92,8 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--backbone", choices=["efficientnet_lite0", "resnet_small"], default="efficientnet_lite0")
     parser.add_argument("--no-pretrained", action="store_true", help="EfficientNet from scratch")
     parser.add_argument("--unfiltered", action="store_true", help="train on every labelled car (the old rule)")
-    parser.add_argument("--keep-truncated", action="store_true",
-                        help="cars whose 3D centre projects outside the image stay targets (clamped to the border)")
+    parser.add_argument("--centre-in-image", action="store_true",
+                        help="cars whose 3D centre projects outside the image are not targets (default: they are, clamped)")
     parser.add_argument("--tag", default="", help="suffix of the run folders (variants of a row)")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--table", action="store_true", help="only collect existing results")
@@ -159,8 +159,8 @@ def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
     if args.backbone == "resnet_small":
         model = ModelConfig.small()
     targets = TargetConfig.unfiltered() if args.unfiltered else TargetConfig()
-    if args.keep_truncated:
-        targets = dataclasses.replace(targets, centre_in_image=False)
+    if args.centre_in_image:
+        targets = dataclasses.replace(targets, centre_in_image=True)
     config = dataclasses.replace(chosen.detector, model=model, targets=targets,
                                  input=InputConfig(image_scale=args.image_scale))
     changes = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,

@@ -27,8 +27,17 @@ def cars() -> tuple[torch.Tensor, ...]:
 
 def test_default_filter_keeps_the_clear_car_and_ignores_the_rest():
     centre, size, yaw, box2d = cars()
-    config = TargetConfig(near=1.0)  # so the near car is excluded by its centre, not its depth
-    target, ignored = select_targets(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, config)
+    target, ignored = select_targets(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, TargetConfig())
+    assert target.tolist() == [True, False, False, False]  # the 1.8 m car is nearer than 2 m
+    assert ignored.tolist() == [False, True, True, True]
+
+
+def test_truncated_cars_stay_targets_unless_their_centre_must_be_in_the_image():
+    centre, size, yaw, box2d = cars()
+    kept, _ = select_targets(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, TargetConfig(near=1.0))
+    assert kept.tolist() == [True, True, False, False]
+    strict = TargetConfig(near=1.0, centre_in_image=True)
+    target, ignored = select_targets(centre, size, yaw, box2d, INTRINSICS, INPUT_SIZE, strict)
     assert target.tolist() == [True, False, False, False]
     assert ignored.tolist() == [False, True, True, True]
 

@@ -96,8 +96,10 @@ class TargetConfig:
     """Objects whose 2D box (input pixels) is smaller than this on a side are not targets."""
     min_box_height: float = 10.0
     """Objects whose 2D box (input pixels) is less tall than this are not targets."""
-    centre_in_image: bool = True
-    """Objects whose projected 3D centre lies outside the input image are not targets."""
+    centre_in_image: bool = False
+    """On: objects whose projected 3D centre lies outside the input image are not targets.
+    Off (default, measured better in ``bench/detector.md``): they stay targets, their peak
+    clamped to the border cell and the offset carrying the rest."""
     min_visible_fraction: float = 0.25
     """Objects whose 2D (mask) box covers less than this fraction of their projected 3D box
     (both clipped to the image) are not targets: mostly occluded."""
@@ -172,7 +174,7 @@ class InputConfig:
 
 IMAGENET_MEAN_STD = ((0.485, 0.456, 0.406), (0.229, 0.224, 0.225))
 """The usual ImageNet normalisation: the from-scratch ResNet's (it learned faster with it on the
-toy overfit test than with the [-1, 1] range)."""
+toy overfit test: 50.0 AP with the [-1, 1] range, above the bar of 50 with this)."""
 LITE_MEAN_STD = ((127 / 255,) * 3, (128 / 255,) * 3)
 """The [-1, 1] input range the EfficientNet-Lite ImageNet weights were trained with (measured:
 their stem BatchNorm statistics match it, not the ImageNet mean / std)."""
