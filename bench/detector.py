@@ -219,7 +219,7 @@ def summarise(values: list[float]) -> str:
 
 def table(work: Path, tag: str) -> str:
     lines = ["| row | seeds | " + " | ".join(METRICS) + " | train s | img/s |",
-             "|---" * (len(METRICS) + 5) + "|"]
+             "|---" * (len(METRICS) + 4) + "|"]
     collected = {}
     for row, title in ROWS.items():
         results = [json.loads(p.read_text()) for p in sorted((work / "runs" / f"{row}{tag}").glob("seed*/result.json"))]
