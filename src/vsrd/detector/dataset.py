@@ -19,7 +19,7 @@ from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.sequence import Sequence
 from vsrd.detector.augment import ImageTransform, padded_size, random_transform
-from vsrd.detector.config import AugmentConfig, InputConfig, ModelConfig, TargetConfig
+from vsrd.detector.config import AugmentConfig, InputConfig, ModelConfig, TargetConfig, resolve_input
 from vsrd.detector.targets import encode_targets
 
 log = logging.getLogger(__name__)
@@ -106,7 +106,8 @@ def select_fraction(
 
 
 def normalise_image(image: np.ndarray, config: InputConfig) -> torch.Tensor:
-    """(H, W, 3) uint8 RGB -> (3, H, W) float32, mean-subtracted and scaled."""
+    """(H, W, 3) uint8 RGB -> (3, H, W) float32, mean-subtracted and scaled (``config`` after
+    :func:`~vsrd.detector.config.resolve_input`)."""
     pixels = torch.from_numpy(np.ascontiguousarray(image)).float().div_(255)
     mean = torch.tensor(config.mean).view(1, 1, 3)
     std = torch.tensor(config.std).view(1, 1, 3)
@@ -135,18 +136,30 @@ class DetectionDataset(Dataset):
         target_config: TargetConfig,
         augment: AugmentConfig | None,
         seed: int = 0,
+        cache_images: bool = False,
     ) -> None:
         if not frames:
             raise ValueError("no labelled frames to train on")
         self.sequences = sequences
         self.frames = frames
-        self.input_config = input_config
+        self.input_config = resolve_input(input_config, model_config)
         self.model_config = model_config
         self.target_config = target_config
         self.augment = augment
         self.seed = seed
         self.epoch = 0
         self.input_size = padded_size(sequences[0].image_size, input_config.image_scale)
+        self.cache: dict[int, np.ndarray] | None = {} if cache_images else None
+
+    def image(self, index: int) -> np.ndarray:
+        """The decoded (H, W, 3) uint8 RGB image of an item (from the cache when enabled)."""
+        if self.cache is not None and index in self.cache:
+            return self.cache[index]
+        item = self.frames[index]
+        image = self.sequences[item.sequence].image(item.frame)
+        if self.cache is not None:
+            self.cache[index] = image
+        return image
 
     def set_epoch(self, epoch: int) -> None:
         """Change the augmentation draw (call before each pass; workers copy it)."""
@@ -169,7 +182,7 @@ class DetectionDataset(Dataset):
         sequence = self.sequences[item.sequence]
         labels = read_frame_labels(item.label_path)
         transform = self.transform(index)
-        image = transform.image(sequence.image(item.frame), mean_fill(self.input_config))
+        image = transform.image(self.image(index), mean_fill(self.input_config))
         intrinsics = transform.intrinsics(sequence.intrinsics)
         centre, yaw = transform.boxes3d(labels.centre, labels.yaw)
         box2d = transform.boxes2d(labels.box2d)
