@@ -40,9 +40,9 @@ class RayBoxIntervals:
 def ray_box_intervals(
     origins: Float[Tensor, "R 3"],
     directions: Float[Tensor, "R 3"],
-    centre: Float[Tensor, "N 3"],
+    centre: Float[Tensor, "N 3"] | Float[Tensor, "R N 3"],
     half_size: Float[Tensor, "N 3"],
-    yaw: Float[Tensor, " N"],
+    yaw: Float[Tensor, " N"] | Float[Tensor, "R N"],
     *,
     margin: float = 0.0,
     near: float = 0.0,
@@ -54,7 +54,8 @@ def ray_box_intervals(
     gives the slab ``|o'_i + t d'_i| <= h_i + margin``, i.e. ``t`` between
     ``(-h_i - m - o'_i) / d'_i`` and ``(h_i + m - o'_i) / d'_i``; the box interval is the
     intersection of the three slabs and of ``[near, far]``. A ray parallel to a slab is inside it
-    for all ``t`` or for none.
+    for all ``t`` or for none. Boxes may also be given per ray (``centre`` (R, N, 3), ``yaw``
+    (R, N): moving boxes, each ray at its view's time).
 
     Example (a ray along +z through a unit cube 5 m ahead):
         >>> out = ray_box_intervals(torch.zeros(1, 3), torch.tensor([[0.0, 0.0, 1.0]]),
@@ -64,7 +65,7 @@ def ray_box_intervals(
     """
     with torch.no_grad():
         cos, sin = torch.cos(yaw), torch.sin(yaw)
-        offset = origins[:, None, :] - centre[None, :, :]
+        offset = origins[:, None, :] - (centre if centre.dim() == 3 else centre[None, :, :])
 
         def to_local(vectors: Tensor) -> Tensor:
             # R_y^T applied row-wise: (c x - s z, y, s x + c z).

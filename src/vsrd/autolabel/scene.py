@@ -21,6 +21,21 @@ UNREACHED_DISTANCE = 1e3
 """SDF (metres) given to a box a ray cannot reach in :meth:`SilhouetteScene.reachable_instance_sdf`."""
 
 
+@dataclass(frozen=True)
+class RayBoxPoses:
+    """Where every box is as seen by every ray, for scenes whose boxes move: ray ``r`` (from
+    view ``v``) meets box ``n`` at that view's time, at ``centre[r, n]`` with yaw
+    ``atan2(cos_sin[r, n, 1], cos_sin[r, n, 0])`` (target aligned frame, metres). Sizes and the
+    residual field are shared. Built by :func:`vsrd.autolabel.motion.ray_box_poses`."""
+
+    centre: Float[Tensor, "R N 3"]
+    cos_sin: Float[Tensor, "R N 2"]
+
+    def rows(self, index: Tensor) -> "RayBoxPoses":
+        """The poses of a subset of the rays (boolean mask or indices)."""
+        return RayBoxPoses(self.centre[index], self.cos_sin[index])
+
+
 @dataclass
 class SceneRender:
     """What one render call returns (``R`` rays, ``N`` instances)."""
@@ -79,18 +94,22 @@ class SilhouetteScene(nn.Module):
         points: Float[Tensor, "*b 3"],
         use_residual: bool,
         residual_margin: float | None = None,
+        poses: RayBoxPoses | None = None,
     ) -> Float[Tensor, "*b N"]:
         """Signed distance (metres) of every point to every instance; target aligned frame.
 
         ``residual_margin`` (metres): if given, the residual is evaluated only where the cuboid
         SDF is below it and taken as 0 farther out (an approximation: there ``f >= margin``, so
-        the NeuS alpha is near 0 anyway). None = exact everywhere.
+        the NeuS alpha is near 0 anyway). None = exact everywhere. ``poses``: per-ray box poses
+        (moving boxes); then ``points`` is ``(R, S, 3)``, ray ``r``'s points against its poses.
         """
         if use_residual and self.residual is None:
             raise ValueError("use_residual=True but the scene has no residual field")
         batch_shape = points.shape[:-1]
-        flat = points.reshape(-1, 3)
-        local = self.boxes.to_local(flat)
+        if poses is None:
+            local = self.boxes.to_local(points.reshape(-1, 3))
+        else:
+            local = _local_per_ray(points, poses).flatten(1, 2)
         half_size = self.boxes.decode_half_size()[:, None, :]
         distances = cuboid_sdf(local, half_size.expand_as(local))
         if use_residual and residual_margin is None:
@@ -101,17 +120,26 @@ class SilhouetteScene(nn.Module):
         return distances.transpose(0, 1).reshape(*batch_shape, self.boxes.num_boxes)
 
     def reachable_instance_sdf(
-        self, points: Float[Tensor, "R S 3"], reach: Bool[Tensor, "R N"]
+        self,
+        points: Float[Tensor, "R S 3"],
+        reach: Bool[Tensor, "R N"],
+        poses: RayBoxPoses | None = None,
     ) -> Float[Tensor, "R S N"]:
         """Cuboid SDF (no residual) of each ray's points to the boxes that ray can reach only;
         every other (ray, box) pair gets :data:`UNREACHED_DISTANCE`, so the soft union there
         is the soft-min over the reachable boxes (the fast renderer's shortcut: a ray's points
-        are at least the slab margin from every box it cannot reach)."""
+        are at least the slab margin from every box it cannot reach). ``poses``: per-ray box
+        poses (moving boxes)."""
         rays, samples, _ = points.shape
         ray_index, box_index = reach.nonzero(as_tuple=True)
-        cos_sin = self.boxes.decode_cos_sin()[box_index]
+        if poses is None:
+            cos_sin = self.boxes.decode_cos_sin()[box_index]
+            centre = self.boxes.decode_centre()[box_index]
+        else:
+            cos_sin = poses.cos_sin[ray_index, box_index]
+            centre = poses.centre[ray_index, box_index]
         cos, sin = cos_sin[:, 0, None], cos_sin[:, 1, None]
-        offset = points[ray_index] - self.boxes.decode_centre()[box_index][:, None, :]
+        offset = points[ray_index] - centre[:, None, :]
         x, y, z = offset.unbind(dim=-1)
         local = torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
         half_size = self.boxes.decode_half_size()[box_index][:, None, :].expand_as(local)
@@ -138,6 +166,7 @@ class SilhouetteScene(nn.Module):
         residual_margin: float | None = None,
         perturb: bool = True,
         generator: torch.Generator | None = None,
+        poses: RayBoxPoses | None = None,
     ) -> SceneRender:
         """Render soft instance labels along rays (NeuS with hierarchical sampling).
 
@@ -163,6 +192,7 @@ class SilhouetteScene(nn.Module):
                 None = everywhere (exact, slow). See :meth:`instance_sdf`.
             perturb: jitter the coarse samples.
             generator: random source of the jitter and of the fine samples.
+            poses: where each ray sees each box (moving boxes); None = the scene's boxes.
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
@@ -174,7 +204,9 @@ class SilhouetteScene(nn.Module):
         )
         with torch.no_grad():
             coarse_points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
-            coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
+            coarse_instance_sdf = self.instance_sdf(
+                coarse_points, use_residual, residual_margin, poses=poses
+            )
             coarse_sdf, _ = union(coarse_instance_sdf, temperature)
             coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
             coarse_weights = rendering.weights_from_alpha(coarse_alpha)
@@ -186,6 +218,7 @@ class SilhouetteScene(nn.Module):
             origins, directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
+            poses=poses,
         )
 
     def render_in_boxes(
@@ -208,6 +241,7 @@ class SilhouetteScene(nn.Module):
         reachable_only: bool = True,
         perturb: bool = True,
         generator: torch.Generator | None = None,
+        poses: RayBoxPoses | None = None,
     ) -> SceneRender:
         """Like :meth:`render`, but samples each ray only where it passes within ``margin``
         metres of a box (the fast preset's renderer).
@@ -232,16 +266,17 @@ class SilhouetteScene(nn.Module):
         Args:
             margin: metres each box is grown by before the slab test.
             reachable_only: evaluate each ray's SDF only for the boxes it reaches.
+            poses: where each ray sees each box (moving boxes; slab test included).
             Others as in :meth:`render`.
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
         union = soft_union if soft else hard_union
         with torch.no_grad():
-            centre = self.boxes.decode_centre()
+            centre = self.boxes.decode_centre() if poses is None else poses.centre
             half_size = self.boxes.decode_half_size()
-            cos_sin = self.boxes.decode_cos_sin()
-            yaw = torch.atan2(cos_sin[:, 1], cos_sin[:, 0])
+            cos_sin = self.boxes.decode_cos_sin() if poses is None else poses.cos_sin
+            yaw = torch.atan2(cos_sin[..., 1], cos_sin[..., 0])
             intervals = ray_box_intervals(
                 origins, directions, centre, half_size, yaw, margin=margin, near=near, far=far
             )
@@ -252,6 +287,7 @@ class SilhouetteScene(nn.Module):
         if not bool(hit.any()):
             return SceneRender(labels=rendered, opacity=opacity, eikonal=eikonal_term)
         hit_origins, hit_directions = origins[hit], directions[hit]
+        hit_poses = None if poses is None else poses.rows(hit)
         start, stop = start[hit], stop[hit]
         reach = intervals.hit[hit] if reachable_only and not use_residual else None
         coarse = rendering.stratified_samples_between(
@@ -262,9 +298,11 @@ class SilhouetteScene(nn.Module):
         with torch.no_grad():
             coarse_points = hit_origins[:, None, :] + coarse[..., None] * hit_directions[:, None, :]
             if reach is None:
-                coarse_instance_sdf = self.instance_sdf(coarse_points, use_residual, residual_margin)
+                coarse_instance_sdf = self.instance_sdf(
+                    coarse_points, use_residual, residual_margin, poses=hit_poses
+                )
             else:
-                coarse_instance_sdf = self.reachable_instance_sdf(coarse_points, reach)
+                coarse_instance_sdf = self.reachable_instance_sdf(coarse_points, reach, hit_poses)
             coarse_sdf, _ = union(coarse_instance_sdf, temperature)
             coarse_alpha = rendering.neus_alpha(coarse_sdf[:, :-1], coarse_sdf[:, 1:], std)
             coarse_weights = rendering.weights_from_alpha(coarse_alpha)
@@ -276,7 +314,7 @@ class SilhouetteScene(nn.Module):
             hit_origins, hit_directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
-            reach=reach,
+            reach=reach, poses=hit_poses,
         )
         rows = hit.nonzero(as_tuple=True)[0]
         rendered = rendered.index_put((rows,), inner.labels)
@@ -297,6 +335,7 @@ class SilhouetteScene(nn.Module):
         soft: bool = True,
         residual_margin: float | None = None,
         reach: Bool[Tensor, "R N"] | None = None,
+        poses: RayBoxPoses | None = None,
     ) -> SceneRender:
         """The differentiable part of :meth:`render`: render at given sorted sample distances
         (metres, no gradient through them), one section between each consecutive pair.
@@ -304,7 +343,8 @@ class SilhouetteScene(nn.Module):
         The SDF is evaluated at section midpoints; its gradient there (autograd, with a graph
         when gradients are enabled) gives the normal whose cosine with the ray enters the
         cos-anneal trick, and the eikonal term. ``reach`` (no residual): evaluate each ray only
-        against the boxes it can reach (:meth:`reachable_instance_sdf`).
+        against the boxes it can reach (:meth:`reachable_instance_sdf`); ``poses``: per-ray box
+        poses (moving boxes).
         """
         union = soft_union if soft else hard_union
         distances = distances.detach()
@@ -315,9 +355,9 @@ class SilhouetteScene(nn.Module):
             points = origins[:, None, :] + midpoints[..., None] * directions[:, None, :]
             points = points.detach().requires_grad_(True)
             if reach is None or use_residual:
-                instance_sdf = self.instance_sdf(points, use_residual, residual_margin)
+                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses)
             else:
-                instance_sdf = self.reachable_instance_sdf(points, reach)
+                instance_sdf = self.reachable_instance_sdf(points, reach, poses)
             scene_sdf, labels = union(instance_sdf, temperature)
             (gradient,) = torch.autograd.grad(
                 scene_sdf.sum(), points, create_graph=building_graph
@@ -337,3 +377,13 @@ class SilhouetteScene(nn.Module):
         else:
             eikonal_term = torch.zeros((), dtype=origins.dtype, device=origins.device)
         return SceneRender(labels=rendered, opacity=weights.sum(dim=-1), eikonal=eikonal_term)
+
+
+def _local_per_ray(points: Float[Tensor, "R S 3"], poses: RayBoxPoses) -> Float[Tensor, "N R S 3"]:
+    """Ray ``r``'s points in every box's local frame at that ray's time:
+    ``R_y(yaw_rn)^T (p - c_rn)``."""
+    offset = points[:, :, None, :] - poses.centre[:, None, :, :]
+    cos, sin = poses.cos_sin[:, None, :, 0], poses.cos_sin[:, None, :, 1]
+    x, y, z = offset.unbind(dim=-1)
+    local = torch.stack([cos * x - sin * z, y, sin * x + cos * z], dim=-1)
+    return local.permute(2, 0, 1, 3)
