@@ -50,12 +50,15 @@ class MotionConfig:
     min_speed: float = 1.0
     """A box is moving only if its fitted speed exceeds this (m/s)."""
     loss_ratio: float = 0.6
-    """...and its moving hypothesis's projection loss is below this fraction of the static one's."""
-    search_steps: int = 100
+    """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
+    min_loss_gain: float = 1.0
+    """...and at least this much lower (projection-loss units, about pixels): a parked car whose
+    static fit is already good never switches for a small gain bought by two more parameters."""
+    search_steps: int = 200
     """Adam steps of the projection-only fit of each hypothesis."""
-    search_lr: float = 0.05
+    search_lr: float = 0.02
     """Learning rate of that fit (raw parameters)."""
-    yaw_hypotheses: int = 2
+    yaw_hypotheses: int = 4
     """Yaws tried for the moving hypothesis, spread over [0, pi) from the initial yaw (the
     direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
     use_yaw_rate: bool = True
@@ -248,14 +251,17 @@ def select_moving(
     config: MotionConfig,
 ) -> Bool[Tensor, " N"]:
     """The decision rule: moving where the moving hypothesis explains the mask boxes clearly
-    better (``moving_loss < loss_ratio * static_loss``) and its speed exceeds ``min_speed``.
+    better (``moving_loss < loss_ratio * static_loss`` and ``static_loss - moving_loss >
+    min_loss_gain``) and its speed exceeds ``min_speed``.
 
     Example:
-        >>> select_moving(torch.tensor([4.0, 4.0, 4.0]), torch.tensor([1.0, 3.9, 1.0]),
-        ...               torch.tensor([8.0, 8.0, 0.2]), MotionConfig()).tolist()
-        [True, False, False]
+        >>> select_moving(torch.tensor([4.0, 4.0, 4.0, 1.0]), torch.tensor([1.0, 3.9, 1.0, 0.2]),
+        ...               torch.tensor([8.0, 8.0, 0.2, 8.0]), MotionConfig()).tolist()
+        [True, False, False, False]
     """
-    clearly_better = moving_loss < config.loss_ratio * static_loss
+    clearly_better = (moving_loss < config.loss_ratio * static_loss) & (
+        static_loss - moving_loss > config.min_loss_gain
+    )
     return clearly_better & (speed.abs() > config.min_speed)
 
 
