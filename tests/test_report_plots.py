@@ -137,3 +137,20 @@ def test_loss_curves_leave_out_terms_while_switched_off():
     assert set(curves) == {"total", "eikonal", "silhouette (off)"}
     np.testing.assert_array_equal(curves["eikonal"][0], [20, 30])
     assert len(curves["silhouette (off)"][0]) == 0
+
+
+def test_bev_draws_moving_car_tracks_and_the_record_reads_them(tmp_path):
+    style = BevStyle(size_inches=(3.0, 2.5), dpi=80)
+    track = np.array([[5.0, 0.8, 10.0 + 2.0 * k] for k in range(8)])
+    without = draw_bev([], None, "", style)
+    with_track = draw_bev([], None, "", style, tracks=[track])
+    # tab:red is (214, 39, 40): present only where a track was drawn.
+    red = lambda p: ((p[..., 0] > 180) & (p[..., 1] < 90) & (p[..., 2] < 90)).sum()  # noqa: E731
+    assert red(with_track) > 10 and red(without) == 0
+    data = _record_data()
+    data["boxes"][0].update(moving=True, speed=8.0, heading=0.1, yaw_rate=0.0,
+                            track_camera=track.tolist())
+    record = read_target_record(_write(tmp_path, data))
+    assert record.boxes[0].moving and not record.boxes[1].moving
+    np.testing.assert_allclose(record.boxes[0].track_camera, track)
+    assert record.boxes[1].track_camera is None

@@ -63,8 +63,9 @@ def draw_bev(
     ego_path: np.ndarray | None = None,
     title: str = "",
     style: BevStyle = BevStyle(),
+    tracks: list[np.ndarray] | None = None,
 ) -> np.ndarray:
-    """Plot box layers and the ego path from above.
+    """Plot box layers, the ego path and moving cars' tracks from above.
 
     Boxes with a score are filled by the confidence colormap (a colour bar shows the scale) and
     outlined in the layer colour; boxes without one (ground truth) are outlined only.
@@ -74,6 +75,8 @@ def draw_bev(
         ego_path: (P, 3) camera centres in the same frame, in time order; the target camera is
             marked as the origin.
         title: plot title.
+        tracks: per moving car, (P, 3) box centres over time in the same frame (drawn as a
+            dotted line with dots).
 
     Returns:
         (H, W, 3) uint8 RGB with ``(W, H) = size_inches * dpi``.
@@ -110,6 +113,11 @@ def draw_bev(
         axes.plot(path[:, 0], path[:, 1], "-o", color="black", markersize=2.5, linewidth=1.0,
                   label="ego path")
         points.append(path)
+    for index, track in enumerate(tracks or []):
+        track = np.asarray(track)[:, [0, 2]]
+        axes.plot(track[:, 0], track[:, 1], ":o", color="tab:red", markersize=2.0,
+                  linewidth=1.0, label="moving-car track" if index == 0 else None)
+        points.append(track)
     axes.plot([0.0], [0.0], marker="^", color="black", markersize=9, linestyle="none",
               label="camera")
     _set_limits(axes, np.concatenate(points, axis=0), style)

@@ -336,7 +336,10 @@ def _fill_section(
         section.pictures.append(Picture(_save(inputs, figure, f"{stem}_masks.png"),
                                         "input instance masks (top), rendered instance masks (bottom)"))
     path = _ego_path(sequence, frame, record, config.ego_path_window)
-    bev = draw_bev(layers, path, f"frame {frame}, bird's-eye view (target camera)", config.bev)
+    tracks = [box.track_camera for box in record.boxes
+              if box.moving and box.track_camera is not None] if record is not None else None
+    bev = draw_bev(layers, path, f"frame {frame}, bird's-eye view (target camera)", config.bev,
+                   tracks=tracks)
     section.pictures.append(Picture(_save(inputs, bev, f"{stem}_bev.png"),
                                     "bird's-eye view: boxes, ego path (camera centres)"))
     if record is not None:

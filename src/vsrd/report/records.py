@@ -5,12 +5,15 @@ Shape of the record (written by ``vsrd autolabel``)::
     {"sequence", "target_frame", "group_frames", "source_frames", "instance_ids",
      "aligned_to_camera": 3x3,
      "boxes": [{"instance_id", "centre", "size_lhw", "yaw", "confidence",
-                "centre_camera", "yaw_camera"}],
+                "centre_camera", "yaw_camera",
+                optional: "moving", "speed", "heading", "yaw_rate", "track_camera"}],
      "loss_history": [{"step", "total", "projection", "silhouette", "eikonal"}],
      "steps", "seconds", "preset", "config"}
 
 ``centre`` and ``yaw`` are in the target's gravity-aligned frame, ``centre_camera`` and
-``yaw_camera`` in the target camera frame (metres, radians).
+``yaw_camera`` in the target camera frame (metres, radians). A moving box (motion model) also
+has ``speed`` (m/s along ``heading``, radians, aligned frame), ``yaw_rate`` (rad/s) and
+``track_camera``: its centre at each view time of the target, in the target camera (P x 3).
 """
 
 from __future__ import annotations
@@ -41,6 +44,9 @@ class RecordBox:
     confidence: float
     centre_camera: np.ndarray
     yaw_camera: float
+    moving: bool = False
+    track_camera: np.ndarray | None = None
+    """(P, 3) centres of a moving box over the target's view times, target camera frame."""
 
     def in_camera(self) -> DrawnBox:
         """The box in the target camera frame, scored by its confidence."""
@@ -112,6 +118,9 @@ def _parse_record(path: Path, data: dict[str, Any]) -> TargetRecord:
                 confidence=_finite_float(box["confidence"], f"{where}.confidence"),
                 centre_camera=_finite_array(box["centre_camera"], (3,), f"{where}.centre_camera"),
                 yaw_camera=_finite_float(box["yaw_camera"], f"{where}.yaw_camera"),
+                moving=bool(box.get("moving", False)),
+                track_camera=None if box.get("track_camera") is None else _finite_array(
+                    box["track_camera"], (len(box["track_camera"]), 3), f"{where}.track_camera"),
             )
         )
     history = [
