@@ -7,8 +7,9 @@ A part is a plain function (or a small class) in one of the registries below, ch
   (paper: every box at ``config.boxes.initial_*``), ``mask_start`` (fast: the mask / ground-plane
   estimate refined by projection, :mod:`vsrd.autolabel.initialisation`).
 - **motion** ``(scene, views) -> ViewBoxes``: the boxes at each view's time, the one place
-  where per-view boxes come from the box parameters. ``static`` (the same box in every view).
-  A motion model (per-box velocity, ``views.timestamps``) is a new entry here.
+  where per-view boxes come from the box parameters. ``static`` (the same box in every view),
+  ``ctrv`` (moving boxes by constant turn rate and velocity over ``views.timestamps``,
+  :mod:`vsrd.autolabel.motion`; its start, :data:`MOTION_STARTS`, decides static or moving).
 - **renderer** ``(scene, origins, directions, schedule, config, generator) -> SceneRender``:
   ``dense`` (NeuS over ``near..far``, :meth:`SilhouetteScene.render`) or ``in_boxes``
   (samples bounded to the grown boxes, :meth:`SilhouetteScene.render_in_boxes`).
@@ -30,7 +31,14 @@ from torch import Tensor
 
 from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
-from vsrd.autolabel.scene import SceneRender, SilhouetteScene
+from vsrd.autolabel.motion import (
+    MotionParameters,
+    boxes_of_scene,
+    motion_start,
+    project_boxes_per_view,
+    ray_box_poses,
+)
+from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
 
@@ -80,9 +88,10 @@ class ViewBoxes:
 def components_for(config: AutolabelConfig) -> LoopComponents:
     """The parts a configuration selects: ``config.fast`` None gives the paper's loop, else the
     fast parts with ``config.fast.rematch_every``. Nothing else of the config picks a part."""
+    motion = "static" if config.motion is None else "ctrv"
     if config.fast is None:
-        return LoopComponents("shared_start", "dense", "static", "never", rematch_every=1)
-    return LoopComponents("mask_start", "in_boxes", "static", "settled",
+        return LoopComponents("shared_start", "dense", motion, "never", rematch_every=1)
+    return LoopComponents("mask_start", "in_boxes", motion, "settled",
                           rematch_every=config.fast.rematch_every)
 
 
@@ -138,9 +147,47 @@ def static_boxes(scene: SilhouetteScene, views: TargetViews) -> ViewBoxes:
     return ViewBoxes(centre, size, yaw)
 
 
+def ctrv_boxes(scene: SilhouetteScene, views: TargetViews) -> ViewBoxes:
+    """Moving boxes at each view's time (constant turn rate and velocity, on the ground);
+    static ones where they are (:func:`vsrd.autolabel.motion.boxes_of_scene`)."""
+    if views.timestamps is None:
+        raise ValueError("the ctrv motion model needs the views' timestamps")
+    return ViewBoxes(*boxes_of_scene(scene.boxes, scene.motion, views.timestamps))
+
+
 MOTION_MODELS: dict[str, Callable[[SilhouetteScene, TargetViews], ViewBoxes]] = {
     "static": static_boxes,
+    "ctrv": ctrv_boxes,
 }
+
+
+def no_motion(
+    start: BoxStart, views: TargetViews, config: AutolabelConfig, initialiser: str
+) -> tuple[BoxStart, MotionParameters | None]:
+    """Static world: the start as it is, no motion parameters."""
+    return start, None
+
+
+def ctrv_start(
+    start: BoxStart, views: TargetViews, config: AutolabelConfig, initialiser: str
+) -> tuple[BoxStart, MotionParameters | None]:
+    """Static or moving per box from projection-only hypotheses; moving boxes start at their
+    moving fit (:func:`vsrd.autolabel.motion.motion_start`)."""
+    return motion_start(start, views, config, start_is_static_fit=initialiser == "mask_start")
+
+
+MOTION_STARTS: dict[str, Callable[..., tuple[BoxStart, MotionParameters | None]]] = {
+    "static": no_motion,
+    "ctrv": ctrv_start,
+}
+"""``(start, views, config, initialiser name) -> (start, motion parameters)``, by motion model."""
+
+
+def ray_poses(boxes: ViewBoxes, ray_views: Tensor) -> RayBoxPoses | None:
+    """Per-ray box poses for the renderer where the boxes move (None in a static world)."""
+    if boxes.centre.dim() == 2:
+        return None
+    return ray_box_poses(boxes.centre, boxes.yaw, ray_views)
 
 
 def project_view_boxes(
@@ -150,13 +197,8 @@ def project_view_boxes(
     if boxes.centre.dim() == 2:
         return project_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
                              views.intrinsics, views.image_size, near)
-    per_view = [
-        project_boxes(boxes.centre[v], boxes.size, boxes.yaw[v], views.aligned_to_view[v:v + 1],
-                      views.intrinsics, views.image_size, near)
-        for v in range(views.aligned_to_view.shape[0])
-    ]
-    return (torch.cat([projected for projected, _ in per_view]),
-            torch.cat([valid for _, valid in per_view]))
+    return project_boxes_per_view(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+                                  views.intrinsics, views.image_size, near)
 
 
 # Renderers ----------------------------------------------------------------------------------
@@ -164,10 +206,10 @@ def project_view_boxes(
 
 def render_dense(
     scene: SilhouetteScene, origins: Tensor, directions: Tensor, schedule: StepSchedule,
-    config: AutolabelConfig, generator: torch.Generator,
+    config: AutolabelConfig, generator: torch.Generator, poses: RayBoxPoses | None = None,
 ) -> SceneRender:
     """NeuS over ``render.near .. render.far`` (paper); the residual is evaluated within
-    ``render.residual_margin`` of the cuboids (None: everywhere)."""
+    ``render.residual_margin`` of the cuboids (None: everywhere). ``poses``: moving boxes."""
     render = config.render
     return scene.render(
         origins, directions, near=render.near, far=render.far,
@@ -176,6 +218,7 @@ def render_dense(
         use_residual=schedule.residual_on, eikonal=schedule.residual_on,
         cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
         residual_margin=render.residual_margin, perturb=render.perturb, generator=generator,
+        poses=poses,
     )
 
 
@@ -187,9 +230,10 @@ def box_margin(std: float, fast: FastConfig) -> float:
 
 def render_in_boxes(
     scene: SilhouetteScene, origins: Tensor, directions: Tensor, schedule: StepSchedule,
-    config: AutolabelConfig, generator: torch.Generator,
+    config: AutolabelConfig, generator: torch.Generator, poses: RayBoxPoses | None = None,
 ) -> SceneRender:
-    """NeuS on the part of each ray within :func:`box_margin` of a box (fast). The residual is
+    """NeuS on the part of each ray within :func:`box_margin` of a box (fast); ``poses``: moving
+    boxes. The residual is
     evaluated within ``render.residual_margin`` of the cuboids when that is set, else within
     the same box margin (no sample lies farther from every box)."""
     render, fast = config.render, fast_settings(config)
@@ -202,13 +246,12 @@ def render_in_boxes(
         use_residual=schedule.residual_on, eikonal=schedule.residual_on,
         cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
         residual_margin=residual_margin, reachable_only=fast.reachable_only,
-        perturb=render.perturb, generator=generator,
+        perturb=render.perturb, generator=generator, poses=poses,
     )
 
 
-Renderer = Callable[
-    [SilhouetteScene, Tensor, Tensor, StepSchedule, AutolabelConfig, torch.Generator], SceneRender
-]
+Renderer = Callable[..., SceneRender]
+"""``(scene, origins, directions, schedule, config, generator, poses=None) -> SceneRender``."""
 RENDERERS: dict[str, Renderer] = {"dense": render_dense, "in_boxes": render_in_boxes}
 
 

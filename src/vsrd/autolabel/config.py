@@ -263,10 +263,18 @@ class AutolabelConfig:
     fast: FastConfig | None = None
     """None: the paper's loop (:func:`vsrd.autolabel.optimize.optimise_target`); else the fast
     loop with these settings (:func:`vsrd.autolabel.fast.optimise_target_fast`)."""
+    motion: MotionConfig | None = None
+    """None: static world (the paper); else moving cars get a CTRV motion model
+    (:mod:`vsrd.autolabel.motion`), decided per box from the masks."""
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-able values."""
         return dataclasses.asdict(self)
+
+    def with_motion(self, on: bool) -> "AutolabelConfig":
+        """The same configuration with the motion model on (its defaults, or the preset's own
+        settings where it has them) or off (static world)."""
+        return dataclasses.replace(self, motion=(self.motion or MotionConfig()) if on else None)
 
     def with_steps(self, steps: int) -> "AutolabelConfig":
         """The same configuration with another step count; the warm-up keeps its share."""
@@ -323,3 +331,31 @@ def preset(name: str) -> AutolabelConfig:
         return PRESETS[name]()
     except KeyError:
         raise ValueError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}") from None
+
+
+@dataclass(frozen=True)
+class MotionConfig:
+    """The motion model of moving cars (:mod:`vsrd.autolabel.motion`); metres, seconds, radians."""
+
+    camera_height: float = _CAMERA_HEIGHT
+    """Height of the camera above the road along gravity; a moving box's bottom rests there."""
+    max_speed: float = 30.0
+    """Bound of the speed along the heading (m/s): ``v = max_speed tanh(raw)``."""
+    max_yaw_rate: float = 0.6
+    """Bound of the yaw rate (rad/s): ``omega = max_yaw_rate tanh(raw)``."""
+    min_speed: float = 1.0
+    """A box is moving only if its fitted speed exceeds this (m/s)."""
+    loss_ratio: float = 0.6
+    """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
+    min_loss_gain: float = 1.0
+    """...and at least this much lower (projection-loss units, about pixels): a parked car whose
+    static fit is already good never switches for a small gain bought by two more parameters."""
+    search_steps: int = 200
+    """Adam steps of the projection-only fit of each hypothesis."""
+    search_lr: float = 0.02
+    """Learning rate of that fit (raw parameters)."""
+    yaw_hypotheses: int = 4
+    """Yaws tried for the moving hypothesis, spread over [0, pi) from the initial yaw (the
+    direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
+    use_yaw_rate: bool = True
+    """Fit a yaw rate (CTRV); False: constant velocity along a fixed heading."""

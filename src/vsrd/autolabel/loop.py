@@ -27,6 +27,7 @@ from torch import Tensor
 from vsrd.autolabel.components import (
     INITIALISERS,
     MOTION_MODELS,
+    MOTION_STARTS,
     RENDERERS,
     STOPPING_RULES,
     BoxStart,
@@ -34,11 +35,13 @@ from vsrd.autolabel.components import (
     StepSchedule,
     components_for,
     project_view_boxes,
+    ray_poses,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
 from vsrd.autolabel.losses import projection_loss, silhouette_loss
 from vsrd.autolabel.matching import match_instances
+from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.scene import SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
@@ -61,6 +64,10 @@ class OptimisedBoxes:
             parameters stay finite), as mixed-precision loss scalers do.
         scene_state: the optimised scene's ``state_dict`` on the CPU (boxes and residual
             field), saved beside the target record for reports.
+        moving, speed, yaw_rate: with a motion model, per box whether it moves, its speed
+            along its heading (m/s, >= 0; ``yaw`` then faces the direction of travel) and yaw
+            rate (rad/s); a moving box's ``centre`` rests on the ground. None: static world.
+        view_times: the optimisation views' times relative to the target (s), for tracks.
     """
 
     instance_ids: tuple[int, ...]
@@ -72,6 +79,10 @@ class OptimisedBoxes:
     seconds: float = 0.0
     nonfinite_steps: int = 0
     scene_state: dict[str, Tensor] | None = None
+    moving: np.ndarray | None = None
+    speed: np.ndarray | None = None
+    yaw_rate: np.ndarray | None = None
+    view_times: np.ndarray | None = None
 
 
 def cosine_anneal(start: float, end: float, progress: float) -> float:
@@ -93,8 +104,10 @@ def step_schedule(step: int, config: AutolabelConfig) -> StepSchedule:
     )
 
 
-def build_scene(start: BoxStart, config: AutolabelConfig) -> SilhouetteScene:
-    """Boxes at ``start`` (and the residual field when enabled), on the CPU."""
+def build_scene(
+    start: BoxStart, config: AutolabelConfig, motion: MotionParameters | None = None
+) -> SilhouetteScene:
+    """Boxes at ``start`` (and the residual field when enabled, and the motion), on the CPU."""
     centre, size, yaw = (value.detach().float().cpu() for value in start)
     boxes = BoxParameters(centre.shape[0], config.boxes.location_range,
                           config.boxes.half_size_range, centre, size, yaw)
@@ -108,7 +121,7 @@ def build_scene(start: BoxStart, config: AutolabelConfig) -> SilhouetteScene:
             distance_scale=r.distance_scale, output_offset=r.output_offset,
             distinct_embeddings=r.distinct_embeddings,
         )
-    return SilhouetteScene(boxes, residual)
+    return SilhouetteScene(boxes, residual, motion)
 
 
 def build_optimizer(
@@ -117,7 +130,10 @@ def build_optimizer(
     """Adam with three groups (boxes, embeddings, hypernetwork), each decaying exponentially to
     ``final_lr_factor`` of its rate over the steps."""
     optim = config.optim
-    groups = [{"params": list(scene.boxes.parameters()), "lr": optim.box_lr}]
+    box_parameters = list(scene.boxes.parameters())
+    if scene.motion is not None:
+        box_parameters += list(scene.motion.parameters())
+    groups = [{"params": box_parameters, "lr": optim.box_lr}]
     if scene.residual is not None:
         groups.append({"params": [scene.residual.embeddings], "lr": optim.embedding_lr})
         groups.append({"params": list(scene.residual.hypernetwork.parameters()),
@@ -223,8 +239,10 @@ def optimise_target(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(optim.seed)
         # The initialisation is a few small CPU problems; the loop runs on ``device``.
-        start = INITIALISERS[parts.initialiser](views.to("cpu"), config)
-        scene = build_scene(start, config).to(device)
+        cpu_views = views.to("cpu")
+        start = INITIALISERS[parts.initialiser](cpu_views, config)
+        start, motion = MOTION_STARTS[parts.motion](start, cpu_views, config, parts.initialiser)
+        scene = build_scene(start, config, motion).to(device)
     views = views.to(device)
     optimizer, scheduler = build_optimizer(scene, config)
     generator = torch.Generator(device=device).manual_seed(optim.seed)
@@ -235,8 +253,8 @@ def optimise_target(
     nonfinite_steps, step = 0, -1
     for step in range(optim.steps):
         schedule = step_schedule(step, config)
-        projected, _ = project_view_boxes(boxes_per_view(scene, views), views,
-                                          optim.projection_near)
+        view_boxes = boxes_per_view(scene, views)
+        projected, _ = project_view_boxes(view_boxes, views, optim.projection_near)
         if step % parts.rematch_every == 0:
             instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         rendered = batch = None
@@ -245,7 +263,8 @@ def optimise_target(
             origins, directions = rays_in_frame(
                 view_to_aligned, views.intrinsics, batch.views, batch.pixels
             )
-            rendered = render(scene, origins, directions, schedule, config, generator)
+            rendered = render(scene, origins, directions, schedule, config, generator,
+                              poses=ray_poses(view_boxes, batch.views))
         terms = loss_terms(projected, views, instance_of_box, rendered, batch, schedule, config)
         total = total_loss(terms, config, schedule, rendered is not None)
         optimizer.zero_grad(set_to_none=True)
@@ -272,6 +291,9 @@ def optimise_target(
                                           optim.projection_near)
         instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         centre, size, yaw = scene.boxes.decode()
+    motion_out = None if scene.motion is None else final_motion(scene.boxes, scene.motion)
+    if motion_out is not None:
+        centre, yaw = torch.from_numpy(motion_out.centre), torch.from_numpy(motion_out.yaw)
     return OptimisedBoxes(
         instance_ids=tuple(views.instance_ids[int(i)] for i in instance_of_box.cpu()),
         centre=centre.cpu().double().numpy(),
@@ -282,4 +304,8 @@ def optimise_target(
         seconds=time.perf_counter() - started,
         nonfinite_steps=nonfinite_steps,
         scene_state=scene_state_on_cpu(scene),
+        moving=None if motion_out is None else motion_out.moving,
+        speed=None if motion_out is None else motion_out.speed,
+        yaw_rate=None if motion_out is None else motion_out.yaw_rate,
+        view_times=None if views.timestamps is None else views.timestamps.cpu().double().numpy(),
     )

@@ -31,38 +31,12 @@ import torch
 from jaxtyping import Bool, Float, Int64
 from torch import Tensor, nn
 
+from vsrd.autolabel.config import MotionConfig
 from vsrd.autolabel.fields import BoxParameters
+from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
 from vsrd.autolabel.losses import projection_loss_per_instance
 from vsrd.autolabel.scene import RayBoxPoses
 from vsrd.geometry import box_corners, project_boxes, projected_box_2d
-
-
-@dataclass(frozen=True)
-class MotionConfig:
-    """The motion model of moving cars (:mod:`vsrd.autolabel.motion`); metres, seconds, radians."""
-
-    camera_height: float = 1.55
-    """Height of the camera above the road along gravity; a moving box's bottom rests there."""
-    max_speed: float = 30.0
-    """Bound of the speed along the heading (m/s): ``v = max_speed tanh(raw)``."""
-    max_yaw_rate: float = 0.6
-    """Bound of the yaw rate (rad/s): ``omega = max_yaw_rate tanh(raw)``."""
-    min_speed: float = 1.0
-    """A box is moving only if its fitted speed exceeds this (m/s)."""
-    loss_ratio: float = 0.6
-    """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
-    min_loss_gain: float = 1.0
-    """...and at least this much lower (projection-loss units, about pixels): a parked car whose
-    static fit is already good never switches for a small gain bought by two more parameters."""
-    search_steps: int = 200
-    """Adam steps of the projection-only fit of each hypothesis."""
-    search_lr: float = 0.02
-    """Learning rate of that fit (raw parameters)."""
-    yaw_hypotheses: int = 4
-    """Yaws tried for the moving hypothesis, spread over [0, pi) from the initial yaw (the
-    direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
-    use_yaw_rate: bool = True
-    """Fit a yaw rate (CTRV); False: constant velocity along a fixed heading."""
 
 
 def ctrv_poses(
@@ -140,6 +114,8 @@ class MotionParameters(nn.Module):
     optimiser does. Parameters: ``speed``, ``yaw_rate``.
     """
 
+    moving: Tensor
+
     def __init__(
         self,
         moving: Bool[Tensor, " N"],
@@ -148,10 +124,13 @@ class MotionParameters(nn.Module):
         initial_speed: Float[Tensor, " N"] | None = None,
         initial_yaw_rate: Float[Tensor, " N"] | None = None,
         use_yaw_rate: bool = True,
+        camera_height: float = 1.55,
     ) -> None:
         super().__init__()
         count = moving.shape[0]
         self.max_speed, self.max_yaw_rate, self.use_yaw_rate = max_speed, max_yaw_rate, use_yaw_rate
+        self.camera_height = camera_height
+        """Moving boxes rest on the ground this far below the camera (metres)."""
         self.register_buffer("moving", moving.clone())
 
         def raw(value: Tensor | None, bound: float) -> Tensor:
@@ -388,3 +367,120 @@ def choose_motion(
         speed=torch.where(flags, speed, zero), yaw_rate=torch.where(flags, yaw_rate, zero),
         moving=flags, static_loss=static_loss, moving_loss=moving_loss,
     )
+
+
+def motion_start(
+    start: tuple[Tensor, Tensor, Tensor],
+    views,
+    config,
+    start_is_static_fit: bool,
+) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
+    """The motion model's start of one target (CPU): decide static or moving per box and give
+    the moving boxes their fitted start.
+
+    The static hypothesis is ``start`` where the initialiser already fitted it to the projection
+    loss (``start_is_static_fit``, the fast ``mask_start``), else a projection-only fit from the
+    single-view estimate made here for the decision only (static boxes keep ``start``, e.g. the
+    paper's shared start). The moving hypothesis starts from the single-view estimate
+    (:func:`vsrd.autolabel.initialisation.boxes_from_mask_boxes`: the target view's mask box on
+    the ground plane) and is fitted by :func:`fit_moving_hypothesis`; :func:`select_moving`
+    decides.
+
+    Args:
+        start: ``(centre, size, yaw)`` of the initialiser, aligned frame.
+        views: the target's :class:`~vsrd.autolabel.views.TargetViews` (``timestamps`` needed).
+        config: the :class:`~vsrd.autolabel.config.AutolabelConfig` (``motion`` set).
+    """
+    motion = config.motion
+    if views.timestamps is None:
+        raise ValueError("the motion model needs the views' timestamps")
+    init = config.fast.initialisation if config.fast is not None else _default_initialisation()
+    dtype = views.mask_boxes.dtype
+    single = tuple(value.to(dtype) for value in boxes_from_mask_boxes(
+        views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
+        views.image_size, init,
+    ))
+    projection = dict(near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
+                      diou_weight=config.losses.diou_weight)
+    geometry = (views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
+                views.image_size)
+    static = tuple(start)
+    if not start_is_static_fit:
+        static = refine_by_projection(
+            *single, *geometry, config.boxes.location_range, config.boxes.half_size_range,
+            config=init, **projection,
+        )
+    static_loss = static_projection_loss(*static, *geometry, **projection)
+    *moving, moving_loss = fit_moving_hypothesis(
+        *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
+        config.boxes.half_size_range, config=motion, **projection,
+    )
+    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    flags = chosen.moving
+    keep = lambda new, old: torch.where(  # noqa: E731
+        flags.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
+    new_start = (keep(chosen.centre, start[0]), keep(chosen.size, start[1]),
+                 keep(chosen.yaw, start[2]))
+    parameters = MotionParameters(
+        flags, motion.max_speed, motion.max_yaw_rate, initial_speed=chosen.speed,
+        initial_yaw_rate=chosen.yaw_rate, use_yaw_rate=motion.use_yaw_rate,
+        camera_height=motion.camera_height,
+    )
+    return tuple(value.detach() for value in new_start), parameters
+
+
+def _default_initialisation():
+    from vsrd.autolabel.config import InitialisationConfig
+
+    return InitialisationConfig()
+
+
+def boxes_of_scene(
+    boxes: BoxParameters, motion: MotionParameters, dt: Float[Tensor, " V"]
+) -> tuple[Float[Tensor, "V N 3"], Float[Tensor, "N 3"], Float[Tensor, "V N"]]:
+    """The motion component of the loop: ``(centre, size, yaw)`` of a scene's boxes at each
+    view's time (:func:`boxes_at_views`), differentiable in boxes and motion."""
+    centre, size, yaw = boxes.decode()
+    speed, yaw_rate = motion.decode()
+    view_centre, view_yaw = boxes_at_views(centre, size, yaw, speed, yaw_rate, motion.moving,
+                                           dt.to(centre.dtype), motion.camera_height)
+    return view_centre, size, view_yaw
+
+
+@dataclass
+class FinalMotion:
+    """The optimised motion of a target's boxes, as the outputs report it (numpy, CPU).
+
+    ``centre`` (N, 3) at the target time, moving boxes on the ground; ``yaw`` (N,) with a moving
+    box's heading along its direction of travel; ``speed`` (N,) >= 0 m/s; ``yaw_rate`` (N,)
+    rad/s; ``moving`` (N,) bool. Aligned frame.
+    """
+
+    centre: np.ndarray
+    yaw: np.ndarray
+    speed: np.ndarray
+    yaw_rate: np.ndarray
+    moving: np.ndarray
+
+
+def final_motion(boxes: BoxParameters, motion: MotionParameters) -> FinalMotion:
+    """Read the optimised boxes and motion out of a scene (no gradient)."""
+    with torch.no_grad():
+        centre, size, yaw = boxes.decode()
+        speed, yaw_rate = motion.decode()
+        grounded = on_ground(centre, size, motion.moving, motion.camera_height)
+        forward_yaw, forward_speed = travel_forward(yaw, speed)
+        as_numpy = lambda t: t.detach().cpu().double().numpy()  # noqa: E731
+        return FinalMotion(as_numpy(grounded), as_numpy(forward_yaw), as_numpy(forward_speed),
+                           as_numpy(yaw_rate), motion.moving.cpu().numpy().astype(bool))
+
+
+def poses_at_times(
+    centre: np.ndarray, yaw: np.ndarray, speed: np.ndarray, yaw_rate: np.ndarray,
+    dt: Float[Tensor, " V"] | np.ndarray,
+) -> tuple[Float[Tensor, "V N 3"], Float[Tensor, "V N"]]:
+    """Per-view centres and yaws (float64) of optimised boxes (numpy, aligned frame) after
+    ``dt`` seconds each: the outputs' side of :func:`ctrv_poses` (labels, scores, tracks)."""
+    as_tensor = lambda a: torch.as_tensor(np.asarray(a), dtype=torch.float64)  # noqa: E731
+    return ctrv_poses(as_tensor(centre), as_tensor(yaw), as_tensor(speed), as_tensor(yaw_rate),
+                      as_tensor(dt))

@@ -16,6 +16,7 @@ import torch
 
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.loop import OptimisedBoxes
+from vsrd.autolabel.motion import poses_at_times
 from vsrd.autolabel.scoring import GroupProjection
 from vsrd.autolabel.targets import Target
 from vsrd.autolabel.views import TargetViews
@@ -50,12 +51,18 @@ def group_labels(
     group_views: TargetViews,
     projection: GroupProjection,
 ) -> dict[int, list[KittiObject]]:
-    """KITTI labels of the boxes in every frame of the group (static world), by frame; 2D box
+    """KITTI labels of the boxes in every frame of the group, by frame: static boxes carried
+    there by the poses, moving ones at that frame's time (``projection.centre``); 2D box
     = the projected box (``projection``, from :func:`~vsrd.autolabel.scoring.project_group`);
     boxes that do not project into a frame, or lie behind its camera, are left out."""
     labels = {}
     for view, frame in enumerate(group_views.frames):
-        centre, yaw = _in_camera(boxes, group_views.aligned_to_view[view])
+        if projection.centre is None:
+            centre, yaw = _in_camera(boxes, group_views.aligned_to_view[view])
+        else:
+            moved, turned = boxes_in_camera(projection.centre[view], projection.yaw[view],
+                                            group_views.aligned_to_view[view])
+            centre, yaw = moved.numpy(), turned.numpy()
         objects = []
         for box in range(len(boxes.instance_ids)):
             if not bool(projection.valid[view, box]) or centre[box, 2] <= 0:
@@ -80,6 +87,7 @@ def target_record(
     target_camera = torch.eye(4, dtype=torch.float64)
     target_camera[:3, :3] = views.aligned_to_camera.double().cpu()
     centre_camera, yaw_camera = _in_camera(boxes, target_camera)
+    motion = motion_fields(boxes, target_camera)
     return {
         "sequence": target.sequence,
         "target_frame": target.target_frame,
@@ -96,6 +104,7 @@ def target_record(
                 "confidence": float(confidence[n]),
                 "centre_camera": centre_camera[n].tolist(),
                 "yaw_camera": float(yaw_camera[n]),
+                **motion[n],
             }
             for n in range(len(boxes.instance_ids))
         ],
@@ -106,6 +115,27 @@ def target_record(
         "preset": config.preset,
         "config": config.to_dict(),
     }
+
+
+def motion_fields(boxes: OptimisedBoxes, target_camera: torch.Tensor) -> list[dict]:
+    """Per box, the record's motion fields (none in a static world): ``moving``, ``speed``
+    (m/s along ``heading``, the aligned-frame yaw of the direction of travel), ``yaw_rate``
+    (rad/s) and, for a moving box, ``track_camera``: its centre at each optimisation view's
+    time, in time order, in the target camera."""
+    count = len(boxes.instance_ids)
+    if boxes.moving is None:
+        return [{} for _ in range(count)]
+    times = np.sort(boxes.view_times) if boxes.view_times is not None else np.zeros(1)
+    track, yaw = poses_at_times(boxes.centre, boxes.yaw, boxes.speed, boxes.yaw_rate, times)
+    fields = []
+    for n in range(count):
+        entry = {"moving": bool(boxes.moving[n]), "speed": float(boxes.speed[n]),
+                 "heading": float(boxes.yaw[n]), "yaw_rate": float(boxes.yaw_rate[n])}
+        if boxes.moving[n]:
+            points, _ = boxes_in_camera(track[:, n], yaw[:, n], target_camera)
+            entry["track_camera"] = points.tolist()
+        fields.append(entry)
+    return fields
 
 
 def write_target(

@@ -77,10 +77,17 @@ class SilhouetteScene(nn.Module):
     """The boxes of one target and (optionally) their residual distance field.
 
     Instance SDF ``f_n = cuboid_n + R_n`` (``R_n`` only when ``use_residual``: the paper switches
-    the RDF on after a warm-up); scene SDF = union over instances (soft by default).
+    the RDF on after a warm-up); scene SDF = union over instances (soft by default). ``motion``
+    (optional): the boxes' speeds and yaw rates (:class:`vsrd.autolabel.motion.MotionParameters`);
+    the renderer then takes per-ray box poses (:class:`RayBoxPoses`).
     """
 
-    def __init__(self, boxes: BoxParameters, residual: ResidualDistanceField | None) -> None:
+    def __init__(
+        self,
+        boxes: BoxParameters,
+        residual: ResidualDistanceField | None,
+        motion: nn.Module | None = None,
+    ) -> None:
         super().__init__()
         if residual is not None and residual.embeddings.shape[0] != boxes.num_boxes:
             raise ValueError(
@@ -89,6 +96,7 @@ class SilhouetteScene(nn.Module):
             )
         self.boxes = boxes
         self.residual = residual
+        self.motion = motion
 
     def instance_sdf(
         self,

@@ -17,6 +17,7 @@ from torch import Tensor
 
 from vsrd.autolabel.confidence import confidence_scores
 from vsrd.autolabel.loop import OptimisedBoxes
+from vsrd.autolabel.motion import poses_at_times, project_boxes_per_view
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
 
@@ -29,10 +30,27 @@ class GroupProjection:
     """(x1, y1, x2, y2) pixels, clipped to the image; zeros where not valid."""
     valid: Bool[Tensor, "V N"]
     """Whether box ``n`` projects into frame ``v`` (in front of ``near``, inside the image)."""
+    centre: Float[Tensor, "V N 3"] | None = None
+    """Where boxes move: each box's centre at each group frame's time (aligned frame, float64)."""
+    yaw: Float[Tensor, "V N"] | None = None
+    """Where boxes move: each box's yaw at each group frame's time."""
 
 
 def project_group(boxes: OptimisedBoxes, group_views: TargetViews, near: float) -> GroupProjection:
-    """Project the optimised boxes into every group frame, edges clipped at ``near`` metres."""
+    """Project the optimised boxes into every group frame, edges clipped at ``near`` metres;
+    moving boxes (motion model) at each frame's time, so the confidence measures the fit of the
+    motion model and the labels follow the car."""
+    if boxes.moving is not None and bool(np.any(boxes.moving)):
+        if group_views.timestamps is None:
+            raise ValueError("moving boxes need the group views' timestamps")
+        centre, yaw = poses_at_times(boxes.centre, boxes.yaw, boxes.speed, boxes.yaw_rate,
+                                     group_views.timestamps.cpu())
+        projected, valid = project_boxes_per_view(
+            centre.float(), torch.from_numpy(boxes.size).float(), yaw.float(),
+            group_views.aligned_to_view.cpu(), group_views.intrinsics.cpu(),
+            group_views.image_size, near,
+        )
+        return GroupProjection(projected, valid, centre, yaw)
     projected, valid = project_boxes(
         torch.from_numpy(boxes.centre).float(), torch.from_numpy(boxes.size).float(),
         torch.from_numpy(boxes.yaw).float(), group_views.aligned_to_view.cpu(),
