@@ -8,18 +8,20 @@ import pytest
 import torch
 
 from vsrd.autolabel.fields import BoxParameters
+from vsrd.autolabel.config import MotionConfig
 from vsrd.autolabel.motion import (
-    MotionConfig,
     MotionParameters,
     boxes_at_views,
-    choose_motion,
     ctrv_poses,
-    fit_moving_hypothesis,
     on_ground,
     project_boxes_per_view,
     ray_box_poses,
-    static_projection_loss,
     travel_forward,
+)
+from vsrd.autolabel.motion_decision import (
+    choose_motion,
+    fit_moving_hypothesis,
+    static_projection_loss,
 )
 from vsrd.autolabel.scene import SilhouetteScene
 from vsrd.geometry import box_corners, project_boxes, project_points, rotation_y
@@ -215,3 +217,81 @@ def test_moving_hypothesis_of_a_parked_car_stays_near_zero_speed():
     assert abs(float(fit[3][0])) < 0.7
     assert float(fit[0][0, 2]) == pytest.approx(16.0, abs=0.7)
     assert np.isfinite(float(loss[0]))
+
+
+def _group_views(dt: torch.Tensor):
+    from vsrd.autolabel.views import TargetViews
+
+    count = dt.shape[0]
+    return TargetViews(
+        frames=tuple(range(10, 10 + count)), instance_ids=(1, 2), intrinsics=INTRINSICS,
+        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
+        aligned_to_view=torch.eye(4).repeat(count, 1, 1),
+        mask_boxes=torch.zeros(count, 2, 4), mask_visible=torch.ones(count, 2, dtype=torch.bool),
+        instance_sdfs=None, timestamps=dt,
+    )
+
+
+def _optimised(moving: bool):
+    from vsrd.autolabel.loop import OptimisedBoxes
+
+    return OptimisedBoxes(
+        instance_ids=(1, 2),
+        centre=np.array([[2.0, CAMERA_HEIGHT - 0.75, 15.0], [-4.0, 0.7, 20.0]]),
+        size=np.array([[4.2, 1.5, 1.8], [4.0, 1.6, 1.8]]),
+        yaw=np.array([-math.pi / 2, -math.pi / 2]),
+        moving=np.array([True, False]) if moving else None,
+        speed=np.array([10.0, 0.0]) if moving else None,
+        yaw_rate=np.zeros(2) if moving else None,
+        view_times=np.array([0.0, -0.2, 0.2]),
+    )
+
+
+def test_per_frame_labels_of_a_moving_box_follow_its_motion():
+    """Group frames 0.1 s apart, camera still: the moving box's label moves 1 m along z per
+    frame (10 m/s forward), the parked box's label stays; the record carries the motion."""
+    from vsrd.autolabel.outputs import group_labels, motion_fields
+    from vsrd.autolabel.scoring import project_group
+
+    views = _group_views(torch.tensor([-0.1, 0.0, 0.1]))
+    boxes = _optimised(moving=True)
+    projection = project_group(boxes, views, 0.1)
+    labels = group_labels(boxes, np.ones(2), views, projection)
+    moving_z = [labels[frame][0].location[2] for frame in (10, 11, 12)]
+    parked_z = [labels[frame][1].location[2] for frame in (10, 11, 12)]
+    assert moving_z == pytest.approx([14.0, 15.0, 16.0], abs=1e-5)
+    assert parked_z == pytest.approx([20.0, 20.0, 20.0], abs=1e-9)
+    assert projection.boxes2d[0, 0, 0] != projection.boxes2d[2, 0, 0]  # the 2D box moves too
+    static = project_group(_optimised(moving=False), views, 0.1)
+    torch.testing.assert_close(static.boxes2d[0], static.boxes2d[2])
+    fields = motion_fields(boxes, torch.eye(4, dtype=torch.float64))
+    assert fields[0]["moving"] and fields[0]["speed"] == 10.0 and not fields[1]["moving"]
+    track = np.array(fields[0]["track_camera"])
+    np.testing.assert_allclose(track[:, 2], [13.0, 15.0, 17.0], atol=1e-6)
+    assert "track_camera" not in fields[1]
+
+
+from test_autolabel_optimize import one_thread, scene  # noqa: E402,F401  (fixtures)
+
+
+@pytest.mark.parametrize("loop", ["paper", "fast"])
+def test_parked_cars_stay_parked_on_a_static_scene(scene, loop):  # noqa: F811
+    """The hand-made static box scene (exact silhouettes, camera driving 0.4 m per frame)
+    labeled with the motion model on: every box is decided static, its speed and yaw rate are
+    exactly 0 and its labels do not drift between the group's frames."""
+    import dataclasses
+
+    from vsrd.autolabel.config import FastConfig
+    from vsrd.autolabel.loop import optimise_target
+    from vsrd.autolabel.views import load_views
+
+    sequence, config, targets = scene
+    target = targets[0]
+    config = config.with_steps(30).with_motion(True)
+    if loop == "fast":
+        config = dataclasses.replace(config, fast=FastConfig())
+    views = load_views(sequence, target, target.view_frames, config.targets)
+    assert views.timestamps is not None and float(views.timestamps.abs().max()) > 0.3
+    result = optimise_target(views, config)
+    assert result.moving is not None and not result.moving.any()
+    assert (result.speed == 0).all() and (result.yaw_rate == 0).all()

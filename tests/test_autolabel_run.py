@@ -131,13 +131,17 @@ def synthetic_root(tmp_path_factory):
     from vsrd.data.synthetic import SynthConfig, generate_sequence
 
     root = tmp_path_factory.mktemp("synthetic")
-    config = SynthConfig(frames=12, parked_cars=3, moving_cars=1, half_resolution=True,
+    config = SynthConfig(frames=12, parked_cars=3, moving_cars=2, half_resolution=True,
                          progress=False, workers=1)
     generate_sequence(root, config)
     return root, config.sequence_name
 
 
-def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_path, monkeypatch):
+@pytest.mark.parametrize("motion", ["off", "on"])
+def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_path, monkeypatch,
+                                                          motion):
+    """A street with moving cars, labeled with its 3D boxes, true poses and visibility deleted
+    and the ground-truth reader refusing: with and without the motion model."""
     import shutil
 
     import vsrd.autolabel.config as config_module
@@ -163,11 +167,12 @@ def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_pa
     monkeypatch.setitem(config_module.PRESETS, "quick", quick)
     out = tmp_path / "out"
     main(["autolabel", "--root", str(copy), "--sequence", name, "--out", str(out),
-          "--preset", "quick", "--max-targets", "1", "--no-progress"])
+          "--preset", "quick", "--max-targets", "1", "--no-progress", "--motion", motion])
     records = list((out / "targets" / name).glob("*.json"))
     assert len(records) == 1
     record = json.loads(records[0].read_text())
     assert record["boxes"] and all(np.isfinite(b["centre_camera"]).all() for b in record["boxes"])
+    assert all(("moving" in b) == (motion == "on") for b in record["boxes"])
     for frame in record["group_frames"]:
         assert label_path(out, name, frame).is_file()
 

@@ -34,10 +34,10 @@ from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_proje
 from vsrd.autolabel.motion import (
     MotionParameters,
     boxes_of_scene,
-    motion_start,
     project_boxes_per_view,
     ray_box_poses,
 )
+from vsrd.autolabel.motion_decision import motion_start
 from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
@@ -172,7 +172,7 @@ def ctrv_start(
     start: BoxStart, views: TargetViews, config: AutolabelConfig, initialiser: str
 ) -> tuple[BoxStart, MotionParameters | None]:
     """Static or moving per box from projection-only hypotheses; moving boxes start at their
-    moving fit (:func:`vsrd.autolabel.motion.motion_start`)."""
+    moving fit (:func:`vsrd.autolabel.motion_decision.motion_start`)."""
     return motion_start(start, views, config, start_is_static_fit=initialiser == "mask_start")
 
 

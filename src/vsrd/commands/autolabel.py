@@ -75,6 +75,8 @@ class Autolabel:
     """With --max-targets: pick targets spread evenly over the sequence instead of the first ones."""
     steps: int | None = None
     """Override the preset's optimisation steps (the warm-up keeps its share)."""
+    motion: Literal["preset", "on", "off"] = "preset"
+    """Moving cars' motion model: as the preset says, on (CTRV per box, decided from the masks) or off (static world)."""
     progress: bool = True
     """Show a progress bar."""
 
@@ -92,6 +94,8 @@ class Autolabel:
             config = preset(self.preset)
             if self.steps is not None:
                 config = config.with_steps(self.steps)
+            if self.motion != "preset":
+                config = config.with_motion(self.motion == "on")
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
             summary = label_sequence(
                 sequence, self.out, config, device=device, shard=shard,

@@ -1,0 +1,256 @@
+"""Static or moving, per box, from the masks alone: the motion model's start.
+
+Per box two hypotheses are fitted to the multi-view projection loss only (cheap: no
+rendering): static (the initialiser's fit, or a projection-only fit made here) and moving (from
+the single-view estimate on the ground plane, speed and yaw rate free, several yaws). The moving
+one is kept only where it explains the mask boxes clearly better (:func:`select_moving`: loss
+ratio, absolute gain) and its speed exceeds a threshold; parked cars stay at exactly zero speed.
+Never reads ground truth. Frame: the target's gravity-aligned frame; metres, seconds, radians.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+from vsrd.autolabel.config import InitialisationConfig, MotionConfig
+from vsrd.autolabel.fields import BoxParameters
+from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.losses import projection_loss_per_instance
+from vsrd.autolabel.motion import (
+    MotionParameters,
+    boxes_at_views,
+    on_ground,
+    project_boxes_per_view,
+)
+from vsrd.geometry import project_boxes
+
+
+@dataclass
+class MotionStart:
+    """Per box: the chosen start of the main optimisation and the evidence for the choice.
+
+    Attributes:
+        centre, size, yaw: the chosen hypothesis's box at the target time (aligned frame).
+        speed, yaw_rate: its motion (0 for static boxes), m/s and rad/s.
+        moving: whether the moving hypothesis was chosen.
+        static_loss, moving_loss: per-box projection loss of each hypothesis (pixels-ish).
+    """
+
+    centre: Tensor
+    size: Tensor
+    yaw: Tensor
+    speed: Tensor
+    yaw_rate: Tensor
+    moving: Tensor
+    static_loss: Tensor
+    moving_loss: Tensor
+
+
+def select_moving(
+    static_loss: Float[Tensor, " N"],
+    moving_loss: Float[Tensor, " N"],
+    speed: Float[Tensor, " N"],
+    config: MotionConfig,
+) -> Bool[Tensor, " N"]:
+    """The decision rule: moving where the moving hypothesis explains the mask boxes clearly
+    better (``moving_loss < loss_ratio * static_loss`` and ``static_loss - moving_loss >
+    min_loss_gain``) and its speed exceeds ``min_speed``.
+
+    Example:
+        >>> select_moving(torch.tensor([4.0, 4.0, 4.0, 1.0]), torch.tensor([1.0, 3.9, 1.0, 0.2]),
+        ...               torch.tensor([8.0, 8.0, 0.2, 8.0]), MotionConfig()).tolist()
+        [True, False, False, False]
+    """
+    clearly_better = (moving_loss < config.loss_ratio * static_loss) & (
+        static_loss - moving_loss > config.min_loss_gain
+    )
+    return clearly_better & (speed.abs() > config.min_speed)
+
+
+def fit_moving_hypothesis(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, " N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    dt: Float[Tensor, " V"],
+    location_range: tuple[tuple[float, float], ...],
+    half_size_range: tuple[tuple[float, float], ...],
+    *,
+    config: MotionConfig = MotionConfig(),
+    near: float = 0.1,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]:
+    """Fit every box as a moving car on the ground to the multi-view projection loss alone.
+
+    ``yaw_hypotheses`` yaws per box (spread over [0, pi) from ``yaw``), all boxes of all
+    hypotheses one batched Adam run of ``search_steps`` (box ``n`` against mask column ``n``,
+    already matched), speed and yaw rate from 0; per box the hypothesis with the lowest loss wins.
+
+    Returns:
+        ``(centre, size, yaw, speed, yaw_rate, loss)`` of the winners at the target time, the
+        centre on the ground, detached; ``loss`` per box.
+    """
+    num_boxes, hypotheses = centre.shape[0], max(config.yaw_hypotheses, 1)
+    if num_boxes == 0:
+        empty = centre.new_zeros(0)
+        return centre, size, yaw, empty, empty, empty
+    offsets = torch.arange(hypotheses, dtype=centre.dtype) * (torch.pi / hypotheses)
+    all_yaw = (yaw[None, :] + offsets[:, None]).reshape(-1)
+    count = num_boxes * hypotheses
+    boxes = BoxParameters(
+        count, location_range, half_size_range, centre.detach().repeat(hypotheses, 1),
+        size.detach().repeat(hypotheses, 1), all_yaw.detach(),
+    ).to(centre.device)
+    motion = MotionParameters(
+        torch.ones(count, dtype=torch.bool), config.max_speed, config.max_yaw_rate,
+        use_yaw_rate=config.use_yaw_rate,
+    ).to(centre.device)
+    optimizer = torch.optim.Adam([*boxes.parameters(), *motion.parameters()], lr=config.search_lr)
+    targets = mask_boxes.repeat(1, hypotheses, 1)
+    visible = mask_visible.repeat(1, hypotheses)
+    moving = torch.ones(count, dtype=torch.bool, device=centre.device)
+
+    def decoded() -> tuple[Tensor, ...]:
+        box_centre, box_size, box_yaw = boxes.decode()
+        speed, yaw_rate = motion.decode()
+        view_centre, view_yaw = boxes_at_views(
+            box_centre, box_size, box_yaw, speed, yaw_rate, moving, dt, config.camera_height
+        )
+        return box_centre, box_size, box_yaw, speed, yaw_rate, view_centre, view_yaw
+
+    def per_box_loss() -> Tensor:
+        _, box_size, _, _, _, view_centre, view_yaw = decoded()
+        projected, _ = project_boxes_per_view(
+            view_centre, box_size, view_yaw, aligned_to_view, intrinsics, image_size, near
+        )
+        return projection_loss_per_instance(
+            projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
+        )
+
+    for _ in range(config.search_steps):
+        loss = per_box_loss()
+        optimizer.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        optimizer.step()
+    with torch.no_grad():
+        final = per_box_loss().reshape(hypotheses, num_boxes)
+        best_loss, best = final.min(dim=0)
+        index = best * num_boxes + torch.arange(num_boxes, device=best.device)
+        box_centre, box_size, box_yaw, speed, yaw_rate, *_ = decoded()
+        grounded = on_ground(box_centre, box_size, moving, config.camera_height)
+        return (grounded[index], box_size[index], box_yaw[index], speed[index],
+                yaw_rate[index], best_loss)
+
+
+def static_projection_loss(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, " N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    *,
+    near: float = 0.1,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, " N"]:
+    """Per-box projection loss of static boxes (box ``n`` against mask column ``n``)."""
+    with torch.no_grad():
+        projected, _ = project_boxes(
+            centre, size, yaw, aligned_to_view, intrinsics, image_size, near
+        )
+        return projection_loss_per_instance(
+            projected, mask_boxes, mask_visible, huber_weight=huber_weight,
+            diou_weight=diou_weight,
+        )
+
+
+def choose_motion(
+    static: tuple[Tensor, Tensor, Tensor],
+    static_loss: Float[Tensor, " N"],
+    moving: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
+    moving_loss: Float[Tensor, " N"],
+    config: MotionConfig,
+) -> MotionStart:
+    """Per box, the static ``(centre, size, yaw)`` or the moving ``(centre, size, yaw, speed,
+    yaw_rate)`` hypothesis by :func:`select_moving`."""
+    centre_m, size_m, yaw_m, speed, yaw_rate = moving
+    flags = select_moving(static_loss, moving_loss, speed, config)
+    pick = lambda m, s: torch.where(flags.reshape(-1, *[1] * (m.dim() - 1)), m, s)  # noqa: E731
+    zero = torch.zeros_like(speed)
+    return MotionStart(
+        centre=pick(centre_m, static[0]), size=pick(size_m, static[1]), yaw=pick(yaw_m, static[2]),
+        speed=torch.where(flags, speed, zero), yaw_rate=torch.where(flags, yaw_rate, zero),
+        moving=flags, static_loss=static_loss, moving_loss=moving_loss,
+    )
+
+
+def motion_start(
+    start: tuple[Tensor, Tensor, Tensor],
+    views,
+    config,
+    start_is_static_fit: bool,
+) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
+    """The motion model's start of one target (CPU): decide static or moving per box and give
+    the moving boxes their fitted start.
+
+    The static hypothesis is ``start`` where the initialiser already fitted it to the projection
+    loss (``start_is_static_fit``, the fast ``mask_start``), else a projection-only fit from the
+    single-view estimate made here for the decision only (static boxes keep ``start``, e.g. the
+    paper's shared start). The moving hypothesis starts from the single-view estimate
+    (:func:`vsrd.autolabel.initialisation.boxes_from_mask_boxes`: the target view's mask box on
+    the ground plane) and is fitted by :func:`fit_moving_hypothesis`; :func:`select_moving`
+    decides.
+
+    Args:
+        start: ``(centre, size, yaw)`` of the initialiser, aligned frame.
+        views: the target's :class:`~vsrd.autolabel.views.TargetViews` (``timestamps`` needed).
+        config: the :class:`~vsrd.autolabel.config.AutolabelConfig` (``motion`` set).
+    """
+    motion = config.motion
+    if views.timestamps is None:
+        raise ValueError("the motion model needs the views' timestamps")
+    init = config.fast.initialisation if config.fast is not None else InitialisationConfig()
+    dtype = views.mask_boxes.dtype
+    single = tuple(value.to(dtype) for value in boxes_from_mask_boxes(
+        views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
+        views.image_size, init,
+    ))
+    projection = dict(near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
+                      diou_weight=config.losses.diou_weight)
+    geometry = (views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
+                views.image_size)
+    static = tuple(start)
+    if not start_is_static_fit:
+        static = refine_by_projection(
+            *single, *geometry, config.boxes.location_range, config.boxes.half_size_range,
+            config=init, **projection,
+        )
+    static_loss = static_projection_loss(*static, *geometry, **projection)
+    *moving, moving_loss = fit_moving_hypothesis(
+        *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
+        config.boxes.half_size_range, config=motion, **projection,
+    )
+    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    flags = chosen.moving
+    keep = lambda new, old: torch.where(  # noqa: E731
+        flags.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
+    new_start = (keep(chosen.centre, start[0]), keep(chosen.size, start[1]),
+                 keep(chosen.yaw, start[2]))
+    parameters = MotionParameters(
+        flags, motion.max_speed, motion.max_yaw_rate, initial_speed=chosen.speed,
+        initial_yaw_rate=chosen.yaw_rate, use_yaw_rate=motion.use_yaw_rate,
+        camera_height=motion.camera_height,
+    )
+    return tuple(value.detach() for value in new_start), parameters
