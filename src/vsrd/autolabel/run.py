@@ -9,7 +9,8 @@ Outputs under ``out``:
 - ``targets/<sequence>/<target_frame:010d>.pt``: the optimised scene's ``state_dict`` (boxes'
   raw parameters, residual field), for reports; written just before the record.
 - ``labels/<sequence>/<frame:010d>.txt``: KITTI labels (16 columns, score = confidence) for every
-  frame of the target's group, boxes carried there by the poses (static world assumption), 2D
+  frame of the target's group, boxes carried there by the poses (moving boxes, with the motion
+  model, at that frame's time), 2D
   box = the projected box clipped to the image; boxes that project outside a frame are left out.
 
 Route of one target (:func:`optimise_and_score`, then :func:`~vsrd.autolabel.outputs.write_target`):

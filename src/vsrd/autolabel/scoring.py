@@ -1,4 +1,5 @@
-"""Optimised boxes carried into every frame of their target's group (static world): one
+"""Optimised boxes carried into every frame of their target's group (moving boxes at each
+frame's time, :mod:`vsrd.autolabel.motion`): one
 projection (:func:`project_group`) serves the confidence (:func:`score_boxes`, paper Sec.
 3.2.1 via :mod:`vsrd.autolabel.confidence`) and the labels (:mod:`vsrd.autolabel.outputs`).
 
