@@ -271,7 +271,7 @@ def test_per_frame_labels_of_a_moving_box_follow_its_motion():
     assert "track_camera" not in fields[1]
 
 
-from test_autolabel_optimize import one_thread, scene  # noqa: E402,F401  (fixtures)
+from box_scene import one_thread, scene  # noqa: E402,F401  (fixtures)
 
 
 @pytest.mark.parametrize("loop", ["paper", "fast"])

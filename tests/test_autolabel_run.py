@@ -7,8 +7,8 @@ import json
 import numpy as np
 import pytest
 
-import test_autolabel_optimize as scene
-from test_autolabel_optimize import one_thread  # noqa: F401  (autouse fixture)
+import box_scene as scene
+from box_scene import one_thread  # noqa: F401  (autouse fixture)
 from vsrd.autolabel.run import label_path, label_sequence, restrict_frames, shard_of, target_record_path
 from vsrd.cli import main
 from vsrd.commands.autolabel import parse_frames, parse_shard

@@ -1,6 +1,6 @@
 """COCO-style ``instances.json`` in the plain folder layout: same labels as the PNG layout, errors.
 
-The box scene of ``test_autolabel_optimize`` is written twice as a plain folder: once with
+The box scene of ``box_scene.py`` is written twice as a plain folder: once with
 16-bit instance PNGs, once with ``instances.json`` holding each car's *whole* silhouette (RLE,
 compressed and uncompressed) ordered far to near, the far car's leaking over the near one, so
 that "later wins" must reproduce the PNGs' occlusions pixel for pixel.
@@ -18,8 +18,8 @@ import pytest
 import torch
 from PIL import Image
 
-import test_autolabel_optimize as scene
-from test_autolabel_optimize import one_thread  # noqa: F401  (autouse fixture)
+import box_scene as scene
+from box_scene import one_thread  # noqa: F401  (autouse fixture)
 from vsrd import geometry
 from vsrd.autolabel.run import label_sequence
 from vsrd.data.folder import open_sequence

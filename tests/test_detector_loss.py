@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from test_detector_targets import INPUT_SIZE, INTRINSICS, MODEL, perfect_outputs, scene
+from detector_scene import INPUT_SIZE, INTRINSICS, MODEL, perfect_outputs, scene
 from vsrd.detector.config import LossConfig, TargetConfig
 from vsrd.detector.loss import (
     detector_loss,

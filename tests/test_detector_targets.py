@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from vsrd.detector.config import DecodeConfig, ModelConfig, TargetConfig
+from vsrd.detector.config import DecodeConfig, TargetConfig
 from vsrd.detector.targets import (
     cell_to_pixel,
     decode_alpha,
@@ -15,24 +15,11 @@ from vsrd.detector.targets import (
     encode_alpha,
     encode_size,
     encode_targets,
-    head_channels,
     network_depth,
     pixel_to_cell,
 )
-from vsrd.geometry import box_corners, project_points, projected_box_2d
-
-MODEL = ModelConfig.tiny()
-INTRINSICS = torch.tensor([[120.0, 0.0, 95.5], [0.0, 118.0, 30.0], [0.0, 0.0, 1.0]])
-INPUT_SIZE = (192, 64)
-
-
-def scene() -> tuple[torch.Tensor, ...]:
-    centre = torch.tensor([[1.0, 0.7, 9.0], [-3.0, 0.8, 14.0], [4.0, 0.75, 20.0]])
-    size = torch.tensor([[4.2, 1.6, 1.8], [3.6, 1.55, 1.7], [4.8, 1.9, 1.95]])
-    yaw = torch.tensor([0.4, -2.5, 3.0])
-    box2d, valid = projected_box_2d(box_corners(centre, size, yaw), INTRINSICS.expand(3, 3, 3), INPUT_SIZE)
-    assert bool(valid.all())
-    return centre, size, yaw, box2d
+from detector_scene import INPUT_SIZE, INTRINSICS, MODEL, perfect_outputs, scene
+from vsrd.geometry import project_points
 
 
 def test_pixel_cell_mapping_is_pixel_centred_and_invertible():
@@ -71,28 +58,6 @@ def test_depth_is_relative_to_the_reference_focal_length():
     assert torch.allclose(decode_depth(raw, focal, MODEL), depth)
     # Halving the image halves fx: the same car (same raw output) is read at the same depth.
     assert torch.allclose(network_depth(depth, focal / 2, MODEL), 2 * network_depth(depth, focal, MODEL))
-
-
-def perfect_outputs(targets: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
-    """Raw head maps that encode the targets exactly at their cells (batch of one)."""
-    _, cells_h, cells_w = targets["heatmap"].shape
-    outputs = {name: torch.zeros(1, c, cells_h, cells_w) for name, c in head_channels(MODEL).items()}
-    outputs["heatmap"][:] = -20.0
-    bins = MODEL.orientation_bins
-    for k in torch.nonzero(targets["mask"])[:, 0].tolist():
-        x, y = (int(v) for v in targets["cell"][k])
-        outputs["heatmap"][0, 0, y, x] = 20.0
-        outputs["offset"][0, :, y, x] = targets["offset"][k]
-        outputs["depth"][0, 0, y, x] = torch.log(targets["depth"][k])
-        outputs["size"][0, :, y, x] = encode_size(targets["size"][k], MODEL)
-        outputs["box2d"][0, :, y, x] = targets["box2d"][k]
-        outputs["confidence"][0, 0, y, x] = 20.0
-        chosen = int(targets["orientation_bin"][k])
-        outputs["orientation"][0, chosen, y, x] = 10.0
-        residual = targets["orientation_residual"][k]
-        outputs["orientation"][0, bins + 2 * chosen, y, x] = torch.sin(residual)
-        outputs["orientation"][0, bins + 2 * chosen + 1, y, x] = torch.cos(residual)
-    return outputs
 
 
 def test_encoded_targets_decode_back_to_the_boxes():

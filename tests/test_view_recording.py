@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-import test_autolabel_optimize as scene
-from test_autolabel_optimize import one_thread  # noqa: F401  (autouse fixture)
+import box_scene as scene
+from box_scene import one_thread  # noqa: F401  (autouse fixture)
 from vsrd.autolabel.run import label_sequence, target_record_path
 from vsrd.cli import main
 from vsrd.data.kitti360 import read_kitti360
