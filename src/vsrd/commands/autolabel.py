@@ -77,13 +77,17 @@ class Autolabel:
     """Override the preset's optimisation steps (the warm-up keeps its share)."""
     progress: bool = True
     """Show a progress bar."""
+    threads: int | None = None
+    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
 
     def run(self) -> None:
         from vsrd.autolabel.config import preset
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
+        from vsrd.threads import configure_threads
 
         try:
+            configure_threads(self.threads)
             frames = parse_frames(self.frames)
             shard = parse_shard(self.shard, dict(os.environ))
             device = resolve_device(self.device, dict(os.environ))

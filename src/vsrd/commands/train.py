@@ -54,6 +54,8 @@ class Train:
     """DataLoader worker processes."""
     seed: int = 0
     """Seed of weights, augmentation, shuffling."""
+    threads: int | None = None
+    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
     detector: DetectorConfig = field(default_factory=DetectorConfig)
     """Every further constant of the network, targets, losses, augmentation and decoding."""
     optimisation: TrainConfig = field(default_factory=TrainConfig)
@@ -82,7 +84,9 @@ class Train:
     def run(self) -> None:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.train import train_detector
+        from vsrd.threads import configure_threads
 
+        configure_threads(self.threads)
         detector, train = self.resolved()
         sequences = [open_sequence(self.root, name) for name in self.sequences]
         path = train_detector(sequences, self.labels, self.out, detector, train, init=self.init)
