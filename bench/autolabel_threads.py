@@ -3,73 +3,78 @@ per-process default of :mod:`vsrd.threads`, side by side in one run.
 
 Usage::
 
-    python bench/autolabel_threads.py --data /tmp/vsrd-speed/exact --targets 2
+    python bench/autolabel_threads.py [--steps 40] [--cars 8] [--views 16]
 
-Runs ``vsrd autolabel --preset fast`` on ``--targets`` spread targets per process as shards
-0/2 and 1/2 at once, three ways: one process alone (torch default threads), two at once with
-``--threads <cores>`` (torch's default: every process one thread per core), two at once with
-``LOCAL_WORLD_SIZE=2`` and no ``--threads`` (vsrd's default: cores / local processes). Prints
-the wall seconds per target of each process (whole process time / targets).
+Each "labeling process" runs ``fast`` (initialisation + ``--steps`` steps) on the in-memory
+scene of ``bench/autolabel_scaling.py`` (full resolution). Three rows, one after the other:
+one process alone with torch's default threads (one per core); two at once with torch's
+default (each one thread per core: twice as many busy threads as cores); two at once with
+vsrd's default under ``LOCAL_WORLD_SIZE=2`` (cores / 2 each). Prints each process's
+optimisation seconds.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 
-SEQUENCE = "2013_05_28_drive_0000_sync"
+HERE = Path(__file__).resolve().parent
 
 
-def launch(data: Path, out: Path, shard: str, targets: int, threads: int | None,
-           local_world_size: int | None) -> subprocess.Popen:
-    environ = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "LOCAL_WORLD_SIZE")}
-    if local_world_size is not None:
-        environ["LOCAL_WORLD_SIZE"] = str(local_world_size)
-    command = [sys.executable, "-m", "vsrd", "autolabel", "--root", str(data), "--out", str(out),
-               "--sequence", SEQUENCE,
-               "--shard", shard, "--max-targets", str(targets), "--spread-targets", "--no-progress"]
-    if threads is not None:
-        command += ["--threads", str(threads)]
-    return subprocess.Popen(command, env=environ, stdout=subprocess.DEVNULL)
+def worker(cars: int, views: int, steps: int) -> None:
+    sys.path.insert(0, str(HERE))
+    import torch
+    from autolabel_scaling import scene_views
+    from vsrd.autolabel.config import fast_preset
+    from vsrd.autolabel.fast import optimise_target_fast
+    from vsrd.threads import configure_threads
+
+    threads = configure_threads(None)
+    target, _ = scene_views(cars, views, "full")
+    boxes = optimise_target_fast(target, fast_preset().with_steps(steps))
+    print(json.dumps({"threads": threads, "torch_threads": torch.get_num_threads(),
+                      "seconds": boxes.seconds}))
 
 
-def run(name: str, data: Path, work: Path, targets: int, processes: int, threads: int | None,
-        local_world_size: int | None) -> list[float]:
-    started = time.perf_counter()
-    jobs = [launch(data, work / name / str(i), f"{i}/2", targets, threads, local_world_size)
-            for i in range(processes)]
-    seconds = []
-    for job in jobs:
-        if job.wait() != 0:
-            raise SystemExit(f"{name}: a labeling process failed")
-        seconds.append((time.perf_counter() - started) / targets)
-    return seconds
+def run(processes: int, environ_extra: dict[str, str], args) -> list[dict]:
+    environ = {k: v for k, v in os.environ.items()
+               if k not in ("OMP_NUM_THREADS", "LOCAL_WORLD_SIZE")}
+    environ.update(environ_extra)
+    command = [sys.executable, __file__, "--worker", "--cars", str(args.cars), "--views",
+               str(args.views), "--steps", str(args.steps)]
+    jobs = [subprocess.Popen(command, env=environ, stdout=subprocess.PIPE, text=True)
+            for _ in range(processes)]
+    return [json.loads(job.communicate()[0].strip().splitlines()[-1]) for job in jobs]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--data", type=Path, required=True, help="KITTI-360 root of `vsrd synth`")
-    parser.add_argument("--targets", type=int, default=2, help="targets per process")
+    parser.add_argument("--cars", type=int, default=8)
+    parser.add_argument("--views", type=int, default=16)
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.worker:
+        worker(args.cars, args.views, args.steps)
+        return
     cores = len(os.sched_getaffinity(0))
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        rows = [
-            ("alone, torch default threads", 1, None, None),
-            (f"2 at once, --threads {cores} (torch default)", 2, cores, None),
-            ("2 at once, vsrd default (LOCAL_WORLD_SIZE=2)", 2, None, 2),
-        ]
-        print(f"{cores} cores; load average before: {os.getloadavg()}")
-        for name, processes, threads, local in rows:
-            seconds = run(name.split(",")[0].replace(" ", "_") + str(threads), args.data, work,
-                          args.targets, processes, threads, local)
-            print(f"| {name} | " + " / ".join(f"{s:.1f}" for s in seconds)
-                  + f" | load {os.getloadavg()[0]:.1f} |", flush=True)
+    print(f"{time.strftime('%a %b %d %H:%M UTC %Y', time.gmtime())}; {cores} cores; "
+          f"{args.cars} cars, {args.views} views, full resolution, {args.steps} fast steps")
+    print("| run | threads per process | optimisation s per process | load average after |")
+    print("|---|---|---|---|")
+    rows = [("1 process alone, torch default", 1, {"OMP_NUM_THREADS": str(cores)}),
+            ("2 at once, torch default", 2, {"OMP_NUM_THREADS": str(cores)}),
+            ("2 at once, vsrd default (LOCAL_WORLD_SIZE=2)", 2, {"LOCAL_WORLD_SIZE": "2"})]
+    for name, processes, extra in rows:
+        results = run(processes, extra, args)
+        print(f"| {name} | {results[0]['threads']} | "
+              + " / ".join(f"{r['seconds']:.1f}" for r in results)
+              + f" | {os.getloadavg()[0]:.1f} |", flush=True)
 
 
 if __name__ == "__main__":
