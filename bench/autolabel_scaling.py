@@ -18,10 +18,9 @@ peak memory. What is timed:
 
 - load: the per-view, per-instance contour distances (``stack_instance_sdfs``), the part of
   loading that grows with views, cars and pixels;
-- ``fast``: its initialisation and ``--fast-steps`` steps (its stop rule needs >= 150 steps, so
-  none stops early); s/step = optimisation seconds / steps, and s/target at 308 steps (the
-  mean step count on the default sequence, bench/autolabel_speed.md) = load + 308 s/step, an
-  estimate from the measured step time, said so in the table;
+- ``fast``: its initialisation (60 projection-only steps) and ``--fast-steps`` steps (its stop
+  rule needs >= 150 steps, so none stops early): seconds of both together, as measured (no
+  extrapolation to a whole target's 150 to 500 steps);
 - ``paper``: ``--paper-steps`` box-only steps and as many with the residual field (warm-up
   over), timed apart.
 """
@@ -51,7 +50,6 @@ GRID = [  # (cars, views, resolution): one axis at a time around 10 cars, 16 vie
     (2, 16, "full"), (5, 16, "full"), (10, 16, "full"), (20, 16, "full"),
     (10, 8, "full"), (10, 32, "full"), (10, 16, "half"),
 ]
-MEAN_FAST_STEPS = 308
 
 
 def scene_views(cars: int, views: int, resolution: str):
@@ -144,6 +142,7 @@ def main() -> None:
     parser.add_argument("--presets", nargs="+", default=["fast", "paper"])
     parser.add_argument("--json", default="/tmp/vsrd-scaling.json")
     parser.add_argument("--timeout", type=int, default=600, help="seconds per run")
+    parser.add_argument("--table", action="store_true", help="only print the table of --json")
     parser.add_argument("--one", nargs=4, metavar=("CARS", "VIEWS", "RES", "PRESET"),
                         help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -152,6 +151,9 @@ def main() -> None:
         print(json.dumps(run_one(int(cars), int(views), resolution, preset, args)))
         return
     rows = json.load(open(args.json)) if os.path.isfile(args.json) else []
+    if args.table:
+        print_table(rows)
+        return
     done = {(r["cars"], r["views"], r["resolution"], r["preset"]) for r in rows}
     print(f"{time.strftime('%a %b %d %H:%M UTC %Y', time.gmtime())}, load {os.getloadavg()}",
           flush=True)
@@ -178,19 +180,19 @@ def main() -> None:
 
 
 def print_table(rows: list[dict]) -> None:
-    print("\n| cars | views | resolution | load s | fast s/step | fast s/target (308 steps, est.) "
+    print("\n| cars | views | resolution | load s | fast init + steps s (steps) "
           "| fast max RSS MB | paper s/step box-only | paper s/step residual | paper max RSS MB |")
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     for cars, views, resolution in GRID:
         fast = next((r for r in rows if (r["cars"], r["views"], r["resolution"], r["preset"])
                      == (cars, views, resolution, "fast")), None)
         paper = next((r for r in rows if (r["cars"], r["views"], r["resolution"], r["preset"])
                       == (cars, views, resolution, "paper")), None)
         cell = lambda row, key, form: "not run" if row is None else format(row[key], form)  # noqa: E731
-        estimate = ("not run" if fast is None
-                    else f"{fast['load_s'] + MEAN_FAST_STEPS * fast['s_per_step']:.1f}")
+        optimise = ("not run" if fast is None
+                    else f"{fast['optimise_s']:.1f} ({fast['steps']})")
         print(f"| {cars} | {views} | {resolution} | {cell(fast or paper, 'load_s', '.2f')} | "
-              f"{cell(fast, 's_per_step', '.3f')} | {estimate} | {cell(fast, 'max_rss_mb', '.0f')} | "
+              f"{optimise} | {cell(fast, 'max_rss_mb', '.0f')} | "
               f"{cell(paper, 'box_only_s_per_step', '.2f')} | {cell(paper, 'residual_s_per_step', '.2f')} | "
               f"{cell(paper, 'max_rss_mb', '.0f')} |")
 
