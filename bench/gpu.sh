@@ -5,6 +5,9 @@
 #   bash bench/gpu.sh [RESULT_FILE]        (default: $OUT/vsrd_gpu_bench.txt, else /tmp/...)
 #
 # Environment: PYTHON (default: python; vsrd importable), WORK (scratch, default /tmp/vsrd-gpu).
+# For a CPU smoke test of the script itself only (numbers meaningless): DEVICE=cpu,
+# SYNTH_ARGS="--frames 16 --parked-cars 4 --moving-cars 0 --half-resolution", FAST_STEPS=5,
+# PAPER_STEPS=3, TRAIN_STEPS=4.
 # Stages, each under its own time limit so the whole stays within 10 minutes:
 #   1. `vsrd synth` default sequence (60 frames, 1408x376, 16 parked + 2 moving cars, seed 0);
 #   2. `fast` (default preset) on every target, --device cuda: s/target, AP;
@@ -20,6 +23,11 @@ PYTHON=${PYTHON:-python}
 WORK=${WORK:-/tmp/vsrd-gpu}
 RESULT=${1:-${OUT:-/tmp}/vsrd_gpu_bench.txt}
 SEQ=2013_05_28_drive_0000_sync
+DEVICE=${DEVICE:-cuda}
+SYNTH_ARGS=${SYNTH_ARGS:-}
+FAST_STEPS=${FAST_STEPS:+--steps $FAST_STEPS}
+PAPER_STEPS=${PAPER_STEPS:+--steps $PAPER_STEPS}
+TRAIN_STEPS=${TRAIN_STEPS:-200}
 mkdir -p "$WORK" "$(dirname "$RESULT")"
 : > "$RESULT"
 say() { echo "$*" | tee -a "$RESULT"; }
@@ -42,18 +50,18 @@ say "host: $(hostname); $(nproc) cores"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>&1 | sed 's/^/gpu: /' | tee -a "$RESULT"
 $PYTHON -c "import torch, vsrd; print('torch', torch.__version__, 'cuda', torch.version.cuda, 'available', torch.cuda.is_available(), 'vsrd', vsrd.__file__)" 2>&1 | tee -a "$RESULT"
 
-stage synth 120 $PYTHON -m vsrd synth --root "$WORK/data"
+stage synth 120 $PYTHON -m vsrd synth --root "$WORK/data" $SYNTH_ARGS
 stage export_gt 60 $PYTHON -m vsrd export-gt --root "$WORK/data" --sequence $SEQ --out "$WORK/gt"
 
-rm -rf "$WORK/fast" "$WORK/paper0" "$WORK/paper1"
+rm -rf "$WORK/fast" "$WORK/paper0" "$WORK/paper1" "$WORK/detector"
 stage fast 150 $PYTHON -m vsrd autolabel --root "$WORK/data" --sequence $SEQ --out "$WORK/fast" \
-  --preset fast --device cuda --no-progress
+  --preset fast --device $DEVICE --no-progress $FAST_STEPS
 
 # Two paper targets at once, one per process (the GPU is far from full with one).
 start=$(date +%s.%N)
 for shard in 0 1; do
   timeout 330 $PYTHON -m vsrd autolabel --root "$WORK/data" --sequence $SEQ --out "$WORK/paper$shard" \
-    --preset paper --device cuda --shard $shard/2 --max-targets 1 --spread-targets --no-progress \
+    --preset paper --device $DEVICE --shard $shard/2 --max-targets 1 --spread-targets --no-progress $PAPER_STEPS \
     > "$WORK/paper$shard.log" 2>&1 &
 done
 wait
@@ -62,7 +70,7 @@ tail -n 2 "$WORK/paper0.log" "$WORK/paper1.log" | sed 's/^/    /' | tee -a "$RES
 
 # Detector training images/s on ground-truth labels (small backbone, 200 steps).
 stage train 120 $PYTHON -m vsrd train --root "$WORK/data" --sequences $SEQ --labels "$WORK/gt" \
-  --out "$WORK/detector" --steps 200 --batch-size 8 --backbone small --workers 4
+  --out "$WORK/detector" --steps $TRAIN_STEPS --batch-size 8 --backbone small --workers 4
 
 # Everything measured, from the records, into the one result file.
 WALL_FAST=${WALL_fast:-nan} $PYTHON - "$WORK" "$SEQ" >> "$RESULT" 2>&1 <<'PY'
