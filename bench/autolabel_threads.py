@@ -57,6 +57,8 @@ def main() -> None:
     parser.add_argument("--cars", type=int, default=8)
     parser.add_argument("--views", type=int, default=16)
     parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2],
+                        help="which of the three rows to run (0 alone, 1 torch default, 2 vsrd)")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -70,7 +72,7 @@ def main() -> None:
     rows = [("1 process alone, torch default", 1, {"OMP_NUM_THREADS": str(cores)}),
             ("2 at once, torch default", 2, {"OMP_NUM_THREADS": str(cores)}),
             ("2 at once, vsrd default (LOCAL_WORLD_SIZE=2)", 2, {"LOCAL_WORLD_SIZE": "2"})]
-    for name, processes, extra in rows:
+    for name, processes, extra in (rows[i] for i in args.rows):
         results = run(processes, extra, args)
         print(f"| {name} | {results[0]['threads']} | "
               + " / ".join(f"{r['seconds']:.1f}" for r in results)
