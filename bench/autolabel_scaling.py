@@ -94,9 +94,9 @@ def scene_views(cars: int, views: int, resolution: str):
                 boxes[row, car] = (xs.min(), ys.min(), xs.max() + 1, ys.max() + 1)
         masks.append(view_masks)
     ids = tuple(range(1, cars + 1))
-    started = time.perf_counter()
+    started, started_cpu = time.perf_counter(), time.process_time()
     sdfs = stack_instance_sdfs(masks, ids, (width, height))
-    load = time.perf_counter() - started
+    load = (time.perf_counter() - started, time.process_time() - started_cpu)
     views_tensor = TargetViews(
         frames=tuple(range(views)), instance_ids=ids,
         intrinsics=torch.tensor(intrinsics, dtype=torch.float32), image_size=(width, height),
@@ -116,18 +116,21 @@ def run_one(cars: int, views: int, resolution: str, preset: str, args) -> dict:
     torch.set_num_threads(args.threads)
     target, load = scene_views(cars, views, resolution)
     result = {"cars": cars, "views": views, "resolution": resolution, "preset": preset,
-              "load_s": load, "threads": args.threads}
+              "load_s": load[0], "load_cpu_s": load[1], "threads": args.threads}
     if preset == "fast":
         config = fast_preset().with_steps(args.fast_steps)
+        started_cpu = time.process_time()
         boxes = optimise_target_fast(target, config)
         result.update(steps=boxes.steps, optimise_s=boxes.seconds,
-                      s_per_step=boxes.seconds / boxes.steps)
+                      optimise_cpu_s=time.process_time() - started_cpu)
     else:
         base = paper_preset()
         for name, warmup in (("box_only", args.paper_steps), ("residual", 0)):
             optim = dataclasses.replace(base.optim, steps=args.paper_steps, warmup_steps=warmup)
+            started_cpu = time.process_time()
             boxes = optimise_target(target, dataclasses.replace(base, optim=optim))
             result[f"{name}_s_per_step"] = boxes.seconds / boxes.steps
+            result[f"{name}_cpu_s_per_step"] = (time.process_time() - started_cpu) / boxes.steps
         result["steps"] = args.paper_steps
     result["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     result["load_average"] = os.getloadavg()[0]
@@ -180,7 +183,8 @@ def main() -> None:
 
 
 def print_table(rows: list[dict]) -> None:
-    print("\n| cars | views | resolution | load s | fast init + steps s (steps) "
+    print("\nWall seconds, then CPU seconds (time.process_time) in brackets.\n")
+    print("| cars | views | resolution | load s | fast init + steps s (steps) "
           "| fast max RSS MB | paper s/step box-only | paper s/step residual | paper max RSS MB |")
     print("|---|---|---|---|---|---|---|---|---|")
     for cars, views, resolution in GRID:
@@ -189,11 +193,16 @@ def print_table(rows: list[dict]) -> None:
         paper = next((r for r in rows if (r["cars"], r["views"], r["resolution"], r["preset"])
                       == (cars, views, resolution, "paper")), None)
         cell = lambda row, key, form: "not run" if row is None else format(row[key], form)  # noqa: E731
+        both = lambda row, key: ("not run" if row is None  # noqa: E731
+                                 else f"{row[key + '_s']:.1f} [{row[key + '_cpu_s']:.1f}]")
+        pair = lambda row, name: ("not run" if row is None  # noqa: E731
+                                  else f"{row[name + '_s_per_step']:.2f} "
+                                       f"[{row[name + '_cpu_s_per_step']:.2f}]")
         optimise = ("not run" if fast is None
-                    else f"{fast['optimise_s']:.1f} ({fast['steps']})")
-        print(f"| {cars} | {views} | {resolution} | {cell(fast or paper, 'load_s', '.2f')} | "
+                    else f"{both(fast, 'optimise')} ({fast['steps']})")
+        print(f"| {cars} | {views} | {resolution} | {both(fast or paper, 'load')} | "
               f"{optimise} | {cell(fast, 'max_rss_mb', '.0f')} | "
-              f"{cell(paper, 'box_only_s_per_step', '.2f')} | {cell(paper, 'residual_s_per_step', '.2f')} | "
+              f"{pair(paper, 'box_only')} | {pair(paper, 'residual')} | "
               f"{cell(paper, 'max_rss_mb', '.0f')} |")
 
 
