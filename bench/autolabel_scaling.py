@@ -54,7 +54,7 @@ GRID = [  # (cars, views, resolution): one axis at a time around 10 cars, 16 vie
 
 def scene_views(cars: int, views: int, resolution: str):
     """The synthetic target's :class:`TargetViews` (camera frame = gravity-aligned frame)."""
-    from vsrd.autolabel.optimize import TargetViews
+    from vsrd.autolabel.views import TargetViews
     from vsrd.autolabel.rays import stack_instance_sdfs, visibility
     from vsrd.geometry import box_corners, project_points
 
@@ -110,8 +110,7 @@ def scene_views(cars: int, views: int, resolution: str):
 
 def run_one(cars: int, views: int, resolution: str, preset: str, args) -> dict:
     from vsrd.autolabel.config import fast_preset, paper_preset
-    from vsrd.autolabel.fast import optimise_target_fast
-    from vsrd.autolabel.optimize import optimise_target
+    from vsrd.autolabel.loop import optimise_target
 
     torch.set_num_threads(args.threads)
     target, load = scene_views(cars, views, resolution)
@@ -120,7 +119,7 @@ def run_one(cars: int, views: int, resolution: str, preset: str, args) -> dict:
     if preset == "fast":
         config = fast_preset().with_steps(args.fast_steps)
         started_cpu = time.process_time()
-        boxes = optimise_target_fast(target, config)
+        boxes = optimise_target(target, config)
         result.update(steps=boxes.steps, optimise_s=boxes.seconds,
                       optimise_cpu_s=time.process_time() - started_cpu)
     else:

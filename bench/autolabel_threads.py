@@ -31,12 +31,12 @@ def worker(cars: int, views: int, steps: int) -> None:
     import torch
     from autolabel_scaling import scene_views
     from vsrd.autolabel.config import fast_preset
-    from vsrd.autolabel.fast import optimise_target_fast
+    from vsrd.autolabel.loop import optimise_target
     from vsrd.threads import configure_threads
 
     threads = configure_threads(None)
     target, _ = scene_views(cars, views, "full")
-    boxes = optimise_target_fast(target, fast_preset().with_steps(steps))
+    boxes = optimise_target(target, fast_preset().with_steps(steps))
     print(json.dumps({"threads": threads, "torch_threads": torch.get_num_threads(),
                       "seconds": boxes.seconds}))
 

@@ -17,8 +17,8 @@ import torch
 
 from test_autolabel_optimize import scene_config, write_box_scene, SEQUENCE
 from vsrd.autolabel.config import fast_preset, paper_preset
-from vsrd.autolabel.fast import optimise_target_fast
-from vsrd.autolabel.optimize import load_views, optimise_target
+from vsrd.autolabel.loop import optimise_target
+from vsrd.autolabel.views import load_views
 from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.data.kitti360 import read_kitti360
 
@@ -94,7 +94,7 @@ def test_paper_losses_are_pinned(box_target):
 def test_fast_losses_are_pinned(box_target):
     views, small = box_target
     config = _on_small_scene(fast_preset(), small)
-    losses = _losses(optimise_target_fast(views, config))
+    losses = _losses(optimise_target(views, config))
     torch.testing.assert_close(torch.tensor(losses, dtype=torch.float64),
                                torch.tensor(FAST_TOTALS, dtype=torch.float64),
                                rtol=2e-4, atol=1e-6)
