@@ -112,6 +112,9 @@ def run_one(cars: int, views: int, resolution: str, preset: str, args) -> dict:
     from vsrd.autolabel.config import fast_preset, paper_preset
     from vsrd.autolabel.loop import optimise_target
 
+    if preset == "paper" and cars > args.paper_max_cars:
+        return {"cars": cars, "views": views, "resolution": resolution, "preset": preset,
+                "skipped": f"not run: over --paper-max-cars {args.paper_max_cars} (memory)"}
     torch.set_num_threads(args.threads)
     target, load = scene_views(cars, views, resolution)
     result = {"cars": cars, "views": views, "resolution": resolution, "preset": preset,
@@ -141,6 +144,9 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--fast-steps", type=int, default=100)
     parser.add_argument("--paper-steps", type=int, default=2)
+    parser.add_argument("--paper-max-cars", type=int, default=10,
+                        help="skip paper above this many cars: its peak memory grows by about "
+                             "0.6 GB per car (3.5 GB at 5 cars, 16 views, full resolution)")
     parser.add_argument("--presets", nargs="+", default=["fast", "paper"])
     parser.add_argument("--json", default="/tmp/vsrd-scaling.json")
     parser.add_argument("--timeout", type=int, default=600, help="seconds per run")
@@ -164,7 +170,8 @@ def main() -> None:
             if (cars, views, resolution, preset) in done:
                 continue
             command = [sys.executable, __file__, "--one", str(cars), str(views), resolution,
-                       preset, "--threads", str(args.threads), "--fast-steps",
+                       preset, "--threads", str(args.threads), "--paper-max-cars",
+                       str(args.paper_max_cars), "--fast-steps",
                        str(args.fast_steps), "--paper-steps", str(args.paper_steps)]
             try:
                 out = subprocess.run(command, capture_output=True, text=True, check=True,
@@ -191,6 +198,8 @@ def print_table(rows: list[dict]) -> None:
                      == (cars, views, resolution, "fast")), None)
         paper = next((r for r in rows if (r["cars"], r["views"], r["resolution"], r["preset"])
                       == (cars, views, resolution, "paper")), None)
+        if paper is not None and "skipped" in paper:
+            paper = None
         cell = lambda row, key, form: "not run" if row is None else format(row[key], form)  # noqa: E731
         both = lambda row, key: ("not run" if row is None  # noqa: E731
                                  else f"{row[key + '_s']:.1f} [{row[key + '_cpu_s']:.1f}]")
