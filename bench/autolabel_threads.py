@@ -6,10 +6,10 @@ Usage::
     python bench/autolabel_threads.py [--steps 40] [--cars 8] [--views 16]
 
 Each "labeling process" runs ``fast`` (initialisation + ``--steps`` steps) on the in-memory
-scene of ``bench/autolabel_scaling.py`` (full resolution). Three rows, one after the other:
+scene of ``bench/autolabel_scaling.py`` (full resolution). Four rows, one after the other:
 one process alone with torch's default threads (one per core); two at once with torch's
 default (each one thread per core: twice as many busy threads as cores); two at once with
-vsrd's default under ``LOCAL_WORLD_SIZE=2`` (cores / 2 each). Prints each process's
+vsrd's default under ``LOCAL_WORLD_SIZE=2`` (cores / 2 each); one alone with one thread. Prints each process's
 optimisation seconds.
 """
 
@@ -57,8 +57,9 @@ def main() -> None:
     parser.add_argument("--cars", type=int, default=8)
     parser.add_argument("--views", type=int, default=16)
     parser.add_argument("--steps", type=int, default=40)
-    parser.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2],
-                        help="which of the three rows to run (0 alone, 1 torch default, 2 vsrd)")
+    parser.add_argument("--rows", type=int, nargs="+", default=[0, 1, 2, 3],
+                        help="rows to run: 0 alone, 1 two with torch's default, 2 two with "
+                             "vsrd's default, 3 alone with one thread")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
@@ -71,7 +72,8 @@ def main() -> None:
     print("|---|---|---|---|")
     rows = [("1 process alone, torch default", 1, {"OMP_NUM_THREADS": str(cores)}),
             ("2 at once, torch default", 2, {"OMP_NUM_THREADS": str(cores)}),
-            ("2 at once, vsrd default (LOCAL_WORLD_SIZE=2)", 2, {"LOCAL_WORLD_SIZE": "2"})]
+            ("2 at once, vsrd default (LOCAL_WORLD_SIZE=2)", 2, {"LOCAL_WORLD_SIZE": "2"}),
+            ("1 process alone, OMP_NUM_THREADS=1", 1, {"OMP_NUM_THREADS": "1"})]
     for name, processes, extra in (rows[i] for i in args.rows):
         results = run(processes, extra, args)
         print(f"| {name} | {results[0]['threads']} | "

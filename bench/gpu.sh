@@ -16,6 +16,8 @@
 #      of both presets on those targets' group frames;
 #   4. detector training on ground-truth labels: images/s (from log.csv).
 # A stage that runs out of time is recorded as such in the result file (never extrapolated).
+# Checked end to end on the CPU with the smoke settings below (Tue Dec 15 2026); never run on
+# a GPU yet.
 # Goals on an H100 (issue 13): fast <= 1 s per target; paper <= 3 minutes per target.
 set -uo pipefail
 
@@ -41,7 +43,7 @@ stage() {  # stage NAME LIMIT_S COMMAND...: run, record wall seconds and exit st
   local wall
   wall=$(awk -v a="$start" -v b="$end" 'BEGIN { printf "%.1f", b - a }')
   say "stage $name: wall ${wall} s, exit $rc$([ $rc = 124 ] && echo ' (TIMED OUT: incomplete)')"
-  tail -n 3 "$WORK/$name.log" | sed 's/^/    /' | tee -a "$RESULT"
+  tr '\r' '\n' < "$WORK/$name.log" | grep -v '^\s*$' | tail -n 3 | sed 's/^/    /' | tee -a "$RESULT"
   eval "WALL_$name=$wall; RC_$name=$rc"
 }
 
@@ -109,9 +111,6 @@ print("\n| run | targets | median optimisation s/target | max | steps | static B
 print("|---|---|---|---|---|---|---|---|---|")
 fast_frames = sorted({f for r in fast for f in r.get("group_frames", [])})
 line("fast, all targets", work / "fast", fast_frames, fast)
-if fast:
-    print(f"\nfast whole run (synth data loaded, all targets, scoring, writing): "
-          f"{float(os.environ['WALL_FAST']) / len(fast):.2f} s/target over {len(fast)} targets")
 paper_frames = sorted({f for r in paper for f in r.get("group_frames", [])})
 for shard in (0, 1):
     recs = records(work / f"paper{shard}")
@@ -119,6 +118,9 @@ for shard in (0, 1):
          sorted({f for r in recs for f in r.get("group_frames", [])}), recs)
 if paper_frames:
     line("fast on the paper targets' frames", work / "fast", paper_frames, fast)
+if fast:
+    print(f"\nfast whole run (reading the sequence, every target, scoring, writing): "
+          f"{float(os.environ['WALL_FAST']) / len(fast):.2f} s/target over {len(fast)} targets")
 log = work / "detector" / "log.csv"
 if log.is_file():
     rows = list(csv.DictReader(log.open()))
