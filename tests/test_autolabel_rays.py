@@ -101,3 +101,38 @@ def test_rays_in_frame_apply_each_views_transform():
                                         torch.tensor([[50.0, 50.0], [50.0, 50.0]]))
     assert torch.allclose(origins, torch.tensor([[0.0, 0, 0], [1, 2, 3]]))
     assert torch.allclose(directions, torch.tensor([[0.0, 0, 1], [1, 0, 0]]), atol=1e-6)
+
+
+def _dense_signed_distance(mask):
+    """The full-image form (both transforms over the whole image), the reference."""
+    import cv2
+
+    inside = mask.astype(np.uint8)
+    to_outside = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    to_inside = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    return np.where(mask, 0.5 - to_outside, to_inside - 0.5).astype(np.float32)
+
+
+def test_signed_distance_equals_the_full_image_transforms():
+    import cv2
+
+    rng = np.random.default_rng(0)
+    height, width = 60, 150
+    cases = []
+    for _ in range(30):  # ellipses and unions, many cut by the image border
+        mask = np.zeros((height, width), np.uint8)
+        centre = (int(rng.integers(-10, width + 10)), int(rng.integers(-10, height + 10)))
+        axes = (int(rng.integers(1, 60)), int(rng.integers(1, 30)))
+        cv2.ellipse(mask, centre, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        cv2.rectangle(mask, centre, (centre[0] + 12, centre[1] - 7), 1, -1)
+        cases.append(mask.astype(bool))
+    cases.append(np.pad(np.ones((height - 2, width - 2), bool), 1))  # ring of one pixel outside
+    cases.append(np.eye(height, width, dtype=bool))  # a thin diagonal line
+    for mask in cases:
+        if not mask.any() or mask.all():
+            continue
+        fast, dense = signed_distance(mask), _dense_signed_distance(mask)
+        np.testing.assert_allclose(fast, dense, rtol=0, atol=1e-4)
+        assert ((fast < 0) == mask).all()
+        # what the sampler stores (float16) is identical
+        assert (fast.astype(np.float16) == dense.astype(np.float16)).mean() > 0.9999

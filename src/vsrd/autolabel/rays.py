@@ -28,6 +28,12 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     pixel from the boundary pixel centres, so each distance is reduced by 0.5. An empty mask is
     far away everywhere.
 
+    The inside distances come from the mask's tight box grown by one pixel only (about half
+    the work of a full-image transform): that ring holds outside pixels wherever it lies in the
+    image, and for an inside pixel the ring pixel nearest to any farther outside pixel (its
+    coordinates clamped to the ring) is at least as close, so the result equals the full-image
+    transform's (to float32 round-off in OpenCV's precise mode).
+
     Args:
         mask: (H, W) bool.
 
@@ -43,9 +49,14 @@ def signed_distance(mask: np.ndarray) -> np.ndarray:
     inside = mask.astype(np.uint8)
     if inside.all():
         return np.full(mask.shape, -_FAR_AWAY, dtype=np.float32)
-    to_outside = cv2.distanceTransform(inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    to_inside = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    return np.where(mask, 0.5 - to_outside, to_inside - 0.5).astype(np.float32)
+    rows, cols = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
+    top, bottom = max(rows[0] - 1, 0), min(rows[-1] + 2, mask.shape[0])
+    left, right = max(cols[0] - 1, 0), min(cols[-1] + 2, mask.shape[1])
+    result = cv2.distanceTransform(1 - inside, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) - 0.5
+    window = inside[top:bottom, left:right]
+    to_outside = cv2.distanceTransform(window, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    np.copyto(result[top:bottom, left:right], 0.5 - to_outside, where=window.astype(bool))
+    return result.astype(np.float32, copy=False)
 
 
 def soft_mask(sdf: Float[Tensor, "*b"], temperature: float) -> Float[Tensor, "*b"]:
