@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 
 import numpy as np
@@ -93,18 +92,20 @@ def test_frame_range(root):
         parse_frames("5")
 
 
-def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys, monkeypatch):
-    import vsrd.autolabel.config as config_module
-
-    monkeypatch.setitem(config_module.PRESETS, "quick", _config)
+def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys):
     out = tmp_path / "cli"
+    # The preset subcommand with overrides of its fields: this scene's small-image thresholds.
+    config = ["quick", "--config.optim.steps", "3", "--config.targets.min-mask-area", "50",
+              "--config.targets.min-box-side", "8", "--config.targets.num-sources", "6"]
     main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
-          "--preset", "quick", "--steps", "3", "--shard", "1/2", "--no-progress"])
+          "--shard", "1/2", "--no-progress", *config])
     assert "0 targets labeled" in capsys.readouterr().out  # the only target has index 0
     main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out),
-          "--preset", "quick", "--steps", "3", "--frames", "0:20", "--no-progress"])
+          "--frames", "0:20", "--no-progress", *config])
     assert "1 targets labeled" in capsys.readouterr().out
-    assert json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())["steps"] == 3
+    record = json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())
+    assert record["steps"] == 3 and record["preset"] == "quick"
+    assert record["config"]["targets"]["num_sources"] == 6
     (root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt").unlink()
     with pytest.raises(SystemExit) as raised:
         main(["autolabel", "--root", str(root), "--sequence", scene.SEQUENCE, "--out", str(out)])
@@ -112,18 +113,13 @@ def test_cli_labels_a_shard_and_reports_bad_data(root, tmp_path, capsys, monkeyp
     assert "cam0_to_world.txt" in capsys.readouterr().err
 
 
-def test_nan_pose_is_a_clear_error(root, tmp_path):
+def test_nan_pose_is_a_clear_error(root):
     poses = root / "data_poses" / scene.SEQUENCE / "cam0_to_world.txt"
     lines = poses.read_text().splitlines()
     lines[9] = "9 " + " ".join(["nan"] * 16)
     poses.write_text("\n".join(lines) + "\n")
-    try:
-        sequence = read_kitti360(root, scene.SEQUENCE)
-    except DataError as error:  # the reader may already refuse it
-        assert "cam0_to_world" in str(error) or "9" in str(error)
-        return
-    with pytest.raises(DataError, match="frame 9"):
-        label_sequence(sequence, tmp_path / "out", _config(), progress=False)
+    with pytest.raises(DataError, match=r"cam0_to_world\.txt:10: NaN or infinite pose \(frame 9\)"):
+        read_kitti360(root, scene.SEQUENCE)
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +136,6 @@ def synthetic_root(tmp_path_factory):
 def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_path, monkeypatch):
     import shutil
 
-    import vsrd.autolabel.config as config_module
     import vsrd.data.kitti360 as kitti360
 
     root, name = synthetic_root
@@ -157,13 +152,10 @@ def test_labels_a_synthetic_sequence_without_its_3d_boxes(synthetic_root, tmp_pa
         raise AssertionError("labeling read 3D ground truth")
 
     monkeypatch.setattr(kitti360, "read_kitti360_ground_truth", refuse)
-    quick = lambda: dataclasses.replace(config_module.quick_preset().with_steps(2),  # noqa: E731
-                                        targets=dataclasses.replace(
-                                            config_module.quick_preset().targets, num_sources=2))
-    monkeypatch.setitem(config_module.PRESETS, "quick", quick)
     out = tmp_path / "out"
     main(["autolabel", "--root", str(copy), "--sequence", name, "--out", str(out),
-          "--preset", "quick", "--max-targets", "1", "--no-progress"])
+          "--max-targets", "1", "--no-progress",
+          "quick", "--config.optim.steps", "2", "--config.targets.num-sources", "2"])
     records = list((out / "targets" / name).glob("*.json"))
     assert len(records) == 1
     record = json.loads(records[0].read_text())

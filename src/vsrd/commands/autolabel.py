@@ -4,11 +4,24 @@ from __future__ import annotations
 
 import os
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
+import tyro
+
+from vsrd.autolabel.config import PRESETS, AutolabelConfig, fast_preset
 from vsrd.data.sequence import DataError
+
+AutolabelPreset = tyro.extras.subcommand_type_from_defaults(
+    {name: make() for name, make in PRESETS.items()}, prefix_names=False,
+    descriptions={"fast": "the default: seconds per target",
+                  "paper": "the released code's values (hours per target on a CPU)",
+                  "quick": "tiny, for smoke runs"},
+)
+"""An :class:`~vsrd.autolabel.config.AutolabelConfig` on the command line: a preset chosen by a
+subcommand (``fast``, the default; ``paper``; ``quick``) whose every field can be overridden,
+e.g. ``vsrd autolabel --root R --out O quick --config.optim.steps 10``."""
 
 
 def parse_frames(text: str | None) -> tuple[int, int] | None:
@@ -61,8 +74,6 @@ class Autolabel:
     """Output folder: OUT/labels/SEQUENCE/<frame>.txt, OUT/targets/SEQUENCE/<frame>.json, OUT/config.json."""
     sequence: str | None = None
     """KITTI-360 sequence name, e.g. 2013_05_28_drive_0000_sync (not needed for a plain folder)."""
-    preset: Literal["fast", "paper", "quick"] = "fast"
-    """Configuration preset: fast (default; seconds per target), paper (the released code's values; hours per target on a CPU) or quick (tiny, for smoke runs)."""
     frames: str | None = None
     """Only use frames a <= index < b, written a:b (either side may be empty)."""
     device: Literal["cpu", "cuda"] = "cpu"
@@ -73,18 +84,26 @@ class Autolabel:
     """Label at most this many targets of this shard (the first ones; see --spread-targets)."""
     spread_targets: bool = False
     """With --max-targets: pick targets spread evenly over the sequence instead of the first ones."""
-    steps: int | None = None
-    """Override the preset's optimisation steps (the warm-up keeps its share)."""
     progress: bool = True
-    """Show a progress bar."""
+    """Show a progress bar (--no-progress: none)."""
     threads: int | None = None
     """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
+    overwrite: bool = False
+    """Delete this output folder's earlier autolabel outputs (config.json, run.json, labels/,
+    targets/) and start afresh; without it a folder made with another configuration or
+    --frames is refused (a matching one resumes)."""
+    config: AutolabelPreset = field(default_factory=fast_preset)  # type: ignore[valid-type]
+    """Labeling configuration: a preset subcommand (fast, paper, quick; default fast) whose fields
+    can all be overridden, e.g. `quick --config.optim.steps 10` (the preset name is given after
+    the options above)."""
 
     def run(self) -> None:
-        from vsrd.autolabel.config import preset
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
         from vsrd.threads import configure_threads
+
+        from vsrd.commands.autolabel_resume import check_resume, forget_failed_run, record_run
+        from vsrd.validation import ensure_output_folder
 
         try:
             configure_threads(self.threads)
@@ -93,17 +112,33 @@ class Autolabel:
             device = resolve_device(self.device, dict(os.environ))
             if self.max_targets is not None and self.max_targets < 0:
                 raise ValueError("--max-targets must be >= 0")
-            config = preset(self.preset)
-            if self.steps is not None:
-                config = config.with_steps(self.steps)
+            config: AutolabelConfig = self.config
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
+            ensure_output_folder(self.out)
+            config_existed = check_resume(self.out, config.to_dict(), sequence.name, self.frames,
+                                          self.overwrite)
+        except (DataError, ValueError, FileNotFoundError) as error:
+            print(f"vsrd autolabel: error: {error}", file=sys.stderr)
+            raise SystemExit(2) from None
+        try:
+            record_run(self.out, sequence.name, self.frames)
             summary = label_sequence(
                 sequence, self.out, config, device=device, shard=shard,
                 max_targets=self.max_targets, progress=self.progress, spread=self.spread_targets,
             )
-        except (DataError, ValueError, FileNotFoundError) as error:
-            print(f"vsrd autolabel: error: {error}", file=sys.stderr)
-            raise SystemExit(2) from None
+            if (summary.targets == 0 and not summary.skipped and shard == (0, 1)
+                    and self.max_targets is None):
+                raise DataError(
+                    f"{sequence.name}: no car instance to label in any of its "
+                    f"{len(sequence.frames)} frames (instance maps of "
+                    f"{sequence.frames[0].instance_path.parent})"
+                )
+        except BaseException as error:
+            forget_failed_run(self.out, config_existed)
+            if isinstance(error, (DataError, ValueError, FileNotFoundError)):
+                print(f"vsrd autolabel: error: {error}", file=sys.stderr)
+                raise SystemExit(2) from None
+            raise
         print(
             f"{sequence.name}: shard {shard[0]}/{shard[1]}: {summary.labeled} targets labeled, "
             f"{summary.existing} already done, {len(summary.skipped)} groups skipped "

@@ -18,39 +18,20 @@ from vsrd.conventions import (
     KITTI360_CAR_KITTI_ID,
     KITTI360_CAR_SEMANTIC_ID,
 )
+from vsrd.data.kitti360_layout import (  # noqa: F401  (the layout's path functions, re-exported)
+    boxes_xml_path,
+    frame_file_name,
+    image_dir,
+    instance_dir,
+    perspective_path,
+    poses_path,
+    sequence_name,
+    timestamps_path,
+)
 from vsrd.data.sequence import DataError, Frame, GroundTruth, GroundTruthBox, Sequence
+from vsrd.data.timestamps import read_kitti360_timestamps, with_timestamps
 
 log = logging.getLogger(__name__)
-
-
-def sequence_name(number: int) -> str:
-    """KITTI-360's sequence directory name, e.g. ``2013_05_28_drive_0000_sync``."""
-    return f"2013_05_28_drive_{number:04d}_sync"
-
-
-def frame_file_name(frame: int) -> str:
-    """File name of a frame's image or instance map, e.g. ``0000000042.png``."""
-    return f"{frame:010d}.png"
-
-
-def image_dir(root: Path, sequence: str) -> Path:
-    return root / "data_2d_raw" / sequence / "image_00" / "data_rect"
-
-
-def instance_dir(root: Path, sequence: str) -> Path:
-    return root / "data_2d_semantics" / "train" / sequence / "image_00" / "instance"
-
-
-def poses_path(root: Path, sequence: str) -> Path:
-    return root / "data_poses" / sequence / "cam0_to_world.txt"
-
-
-def perspective_path(root: Path) -> Path:
-    return root / "calibration" / "perspective.txt"
-
-
-def boxes_xml_path(root: Path, sequence: str) -> Path:
-    return root / "data_3d_bboxes" / "train" / f"{sequence}.xml"
 
 
 def read_perspective(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
@@ -78,10 +59,18 @@ def read_perspective(path: Path) -> tuple[np.ndarray, tuple[int, int]]:
 
 
 def read_cam0_to_world(path: Path) -> dict[int, np.ndarray]:
-    """Frame index -> (4, 4) camera-to-world pose from ``cam0_to_world.txt``."""
+    """Frame index -> (4, 4) camera-to-world pose from ``cam0_to_world.txt``.
+
+    Raises:
+        DataError: naming file, line and frame, for a malformed or non-finite line, a pose that
+            is not rigid (see :func:`vsrd.validation.check_rigid_pose`) or a repeated frame.
+    """
+    from vsrd.validation import check_rigid_pose
+
     if not path.is_file():
         raise DataError(f"missing pose file: {path}")
     poses = {}
+    first_line: dict[int, int] = {}
     for number, line in enumerate(path.read_text().splitlines(), start=1):
         fields = line.split()
         if not fields:
@@ -97,6 +86,12 @@ def read_cam0_to_world(path: Path) -> dict[int, np.ndarray]:
             raise DataError(f"{path}:{number}: non-numeric value") from None
         if not np.isfinite(matrix).all():
             raise DataError(f"{path}:{number}: NaN or infinite pose (frame {frame})")
+        if frame in first_line:
+            raise DataError(
+                f"{path}:{number}: frame {frame} repeated (first on line {first_line[frame]})"
+            )
+        check_rigid_pose(matrix, f"{path}:{number} (frame {frame})")
+        first_line[frame] = number
         poses[frame] = matrix
     if not poses:
         raise DataError(f"{path}: no poses")
@@ -150,6 +145,8 @@ def read_kitti360(root: str | Path, sequence: str) -> Sequence:
         "%s: %d frames with pose and mask (skipped %d without mask, %d without pose)",
         sequence, len(frames), without_mask, without_pose,
     )
+    stamps_file = timestamps_path(root, sequence)
+    frames = with_timestamps(frames, read_kitti360_timestamps(stamps_file), stamps_file)
     if not frames:
         raise DataError(f"{sequence}: no frame has both a pose ({poses_path(root, sequence)}) "
                         f"and an instance map ({masks})")
