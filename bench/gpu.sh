@@ -16,8 +16,8 @@
 #      of both presets on those targets' group frames;
 #   4. detector training on ground-truth labels: images/s (from log.csv).
 # A stage that runs out of time is recorded as such in the result file (never extrapolated).
-# Checked end to end on the CPU with the smoke settings below (Tue Dec 15 2026); never run on
-# a GPU yet.
+# Checked end to end on the CPU with the smoke settings below (Tue Dec 15 2026, CLI of merge
+# ee34def: options first, then the preset); never run on a GPU yet.
 # Goals on an H100 (issue 13): fast <= 1 s per target; paper <= 3 minutes per target.
 set -uo pipefail
 
@@ -27,8 +27,8 @@ RESULT=${1:-${OUT:-/tmp}/vsrd_gpu_bench.txt}
 SEQ=2013_05_28_drive_0000_sync
 DEVICE=${DEVICE:-cuda}
 SYNTH_ARGS=${SYNTH_ARGS:-}
-FAST_STEPS=${FAST_STEPS:+--steps $FAST_STEPS}
-PAPER_STEPS=${PAPER_STEPS:+--steps $PAPER_STEPS}
+FAST_STEPS=${FAST_STEPS:+--config.optim.steps $FAST_STEPS}
+PAPER_STEPS=${PAPER_STEPS:+--config.optim.steps $PAPER_STEPS --config.optim.warmup-steps $((PAPER_STEPS / 3))}
 TRAIN_STEPS=${TRAIN_STEPS:-200}
 mkdir -p "$WORK" "$(dirname "$RESULT")"
 : > "$RESULT"
@@ -53,17 +53,17 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader 2>
 $PYTHON -c "import torch, vsrd; print('torch', torch.__version__, 'cuda', torch.version.cuda, 'available', torch.cuda.is_available(), 'vsrd', vsrd.__file__)" 2>&1 | tee -a "$RESULT"
 
 stage synth 120 $PYTHON -m vsrd synth --root "$WORK/data" $SYNTH_ARGS
-stage export_gt 60 $PYTHON -m vsrd export-gt --root "$WORK/data" --sequence $SEQ --out "$WORK/gt"
+stage export_gt 60 $PYTHON -m vsrd export-gt --root "$WORK/data" --sequence $SEQ --out "$WORK/gt" --no-progress
 
 rm -rf "$WORK/fast" "$WORK/paper0" "$WORK/paper1" "$WORK/detector"
 stage fast 150 $PYTHON -m vsrd autolabel --root "$WORK/data" --sequence $SEQ --out "$WORK/fast" \
-  --preset fast --device $DEVICE --no-progress $FAST_STEPS
+  --device $DEVICE --no-progress --overwrite fast $FAST_STEPS
 
 # Two paper targets at once, one per process (the GPU is far from full with one).
 start=$(date +%s.%N)
 for shard in 0 1; do
   timeout 330 $PYTHON -m vsrd autolabel --root "$WORK/data" --sequence $SEQ --out "$WORK/paper$shard" \
-    --preset paper --device $DEVICE --shard $shard/2 --max-targets 1 --spread-targets --no-progress $PAPER_STEPS \
+    --device $DEVICE --shard $shard/2 --max-targets 1 --spread-targets --no-progress --overwrite paper $PAPER_STEPS \
     > "$WORK/paper$shard.log" 2>&1 &
 done
 wait
