@@ -15,6 +15,9 @@
 #      one GPU at once (shards 0/2 and 1/2, one target each): s/target of each process, and AP
 #      of both presets on those targets' group frames;
 #   4. detector training on ground-truth labels: images/s (from log.csv).
+# AP on the 2 paper targets' frames counts few ground-truth boxes, so the devkit's default
+# threshold walk caps it near n/40 (the evaluator warns in the file); compare the two presets'
+# rows on those frames with each other only.
 # A stage that runs out of time is recorded as such in the result file (never extrapolated).
 # Checked end to end on the CPU with the smoke settings below (Tue Dec 15 2026, CLI of merge
 # ee34def: options first, then the preset); never run on a GPU yet.
