@@ -211,7 +211,7 @@ def test_export_gt_and_evaluate_moving_objects(rendered: Path, tmp_path: Path, c
         lines = [line + " 1.0" for line in path.read_text().splitlines() if line.strip()]
         (predictions / path.name).write_text("".join(line + "\n" for line in lines))
     main(["evaluate", "--gt", str(tmp_path / "gt"), "--pred", str(tmp_path / "pred"), "--objects", "moving",
-          "--json", str(tmp_path / "ap.json"), "--metric-set", "r40"])
+          "--json", str(tmp_path / "ap.json"), "--config.recall-sets", "AP40"])
     results = json.loads((tmp_path / "ap.json").read_text())
     text = json.dumps(results)
     assert "100.0" in text and capsys.readouterr().out

@@ -86,6 +86,8 @@ class Autolabel:
     """With --max-targets: pick targets spread evenly over the sequence instead of the first ones."""
     progress: bool = True
     """Show a progress bar (--no-progress: none)."""
+    threads: int | None = None
+    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
     overwrite: bool = False
     """Delete this output folder's earlier autolabel outputs (config.json, run.json, labels/,
     targets/) and start afresh; without it a folder made with another configuration or
@@ -98,11 +100,13 @@ class Autolabel:
     def run(self) -> None:
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
+        from vsrd.threads import configure_threads
 
         from vsrd.commands.autolabel_resume import check_resume, forget_failed_run, record_run
         from vsrd.validation import ensure_output_folder
 
         try:
+            configure_threads(self.threads)
             frames = parse_frames(self.frames)
             shard = parse_shard(self.shard, dict(os.environ))
             device = resolve_device(self.device, dict(os.environ))

@@ -43,6 +43,8 @@ class Train:
         default_factory=lambda: RECIPES["gpu"].train
     )
     """Optimisation: --steps, --batch-size, --learning-rate, --fraction, --no-confidence-weighting, ..."""
+    threads: int | None = None
+    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
 
     @classmethod
     def cli_default(cls, argv: Sequence[str]) -> Train:
@@ -79,8 +81,10 @@ class Train:
     def run(self) -> None:
         from vsrd.data.folder import open_sequence
         from vsrd.detector.train import train_detector
+        from vsrd.threads import configure_threads
         from vsrd.validation import check_training_inputs, ensure_output_folder
 
+        configure_threads(self.threads)
         sequences = [open_sequence(self.root, name) for name in self.sequences]
         check_training_inputs(sequences, self.labels)
         ensure_output_folder(self.out)
