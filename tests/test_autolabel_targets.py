@@ -98,3 +98,48 @@ def test_find_targets_needs_enough_sources():
     targets, skipped = find_targets(ids, strict, "seq")
     assert [t.target_frame for t in targets] == [14]
     assert skipped[0].target_frame == 32 and "4 co-visible" in skipped[0].reason
+
+
+def _spurious_id_frames():
+    """Cars 7 and 8 in frames 0..29; a one-frame false positive 99 in frame 12."""
+    ids = {frame: (7, 8) for frame in range(30)}
+    ids[12] = (7, 8, 99)
+    return ids
+
+
+def test_one_frame_spurious_id_splits_the_group_in_the_released_rule():
+    # eta = 0.75: frame 12's own group (7, 8, 99) sees only 2/3 of its ids anywhere else, so it
+    # gets no source and no label, and the groups around it are cut at 12.
+    config = TargetConfig(num_sources=8, covisibility=0.75)
+    targets, skipped = find_targets(_spurious_id_frames(), config, "seq")
+    assert [t.group_frames for t in targets] == [tuple(range(12)), tuple(range(13, 30))]
+    assert [s.target_frame for s in skipped] == [12]
+    assert "only 0 co-visible" in skipped[0].reason
+
+
+def test_one_frame_spurious_id_keeps_the_group_and_its_labels(caplog):
+    with caplog.at_level("WARNING", logger="vsrd.autolabel.targets"):
+        targets, skipped = find_targets(
+            _spurious_id_frames(), TargetConfig(num_sources=8, covisibility=0.75), "seq",
+            min_track_frames=3,
+        )
+    assert skipped == []
+    assert len(targets) == 1
+    target = targets[0]
+    assert target.group_frames == tuple(range(30)), "frame 12 must stay in the one group"
+    assert target.instance_ids == (7, 8)
+    assert target.dropped_ids == (99,)
+    assert 99 not in target.instance_ids
+    warning = [r for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warning) == 1 and "instance 99" in warning[0].getMessage()
+    assert "1 frame(s) (12)" in warning[0].getMessage()
+
+
+def test_drop_short_tracks_keeps_long_tracks_and_empties_frames_of_only_glitches():
+    from vsrd.autolabel.targets import drop_short_tracks
+
+    ids = {0: (5,), 1: (5, 6), 2: (6,), 3: (5,), 4: (), 5: (5,)}
+    kept, dropped = drop_short_tracks(ids, 3)
+    assert dropped == {6: [1, 2]}
+    assert kept == {0: (5,), 1: (5,), 2: (), 3: (5,), 4: (), 5: (5,)}
+    assert drop_short_tracks(ids, 1) == (ids, {})

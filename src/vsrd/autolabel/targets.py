@@ -5,11 +5,15 @@ Pipeline, all on 2D instance masks only (never 3D ground truth):
 1. :func:`refine_mask`: keep each instance's largest external contour, filled.
 2. :func:`visible_instances`: per frame, the instances of the labeled class whose refined mask
    has area >= ``min_mask_area`` and whose tight box has both sides >= ``min_box_side``.
-3. :func:`group_frames`: consecutive frames with the same tuple of visible ids form a group; the
+3. :func:`drop_short_tracks` (off unless ``min_track_frames > 1``): an id visible in fewer
+   frames than that (a segmenter glitch: a one-frame blob, a flickering false positive) is
+   dropped from every frame's key, so it cannot split a group and cost its other cars their
+   labels; the drop is logged at WARNING and listed in the target.
+4. :func:`group_frames`: consecutive frames with the same tuple of visible ids form a group; the
    middle frame of a group is its target, the others receive the target's boxes by the poses.
-4. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
+5. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
    at least ``eta`` of the target's instances.
-5. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
+6. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
 """
 
 from __future__ import annotations
@@ -37,6 +41,8 @@ class Target:
             boxes; sorted.
         source_frames: supervising frames other than the target; sorted.
         instance_ids: the target's visible instance ids, sorted.
+        dropped_ids: ids visible in some frame of the group but dropped from its key as too
+            short-lived (:func:`drop_short_tracks`), sorted; they get no label.
     """
 
     sequence: str
@@ -44,6 +50,7 @@ class Target:
     group_frames: tuple[int, ...]
     source_frames: tuple[int, ...]
     instance_ids: tuple[int, ...]
+    dropped_ids: tuple[int, ...] = ()
 
     @property
     def view_frames(self) -> tuple[int, ...]:
@@ -114,6 +121,42 @@ def visible_ids_by_frame(sequence: Sequence, config: TargetConfig) -> dict[int, 
     }
 
 
+def track_frames(ids_by_frame: dict[int, tuple[int, ...]]) -> dict[int, list[int]]:
+    """The frames in which each id is visible, in the given frame order.
+
+    >>> track_frames({0: (1,), 1: (1, 2), 2: (1,)})
+    {1: [0, 1, 2], 2: [1]}
+    """
+    frames: dict[int, list[int]] = {}
+    for frame, ids in ids_by_frame.items():
+        for instance_id in ids:
+            frames.setdefault(instance_id, []).append(frame)
+    return dict(sorted(frames.items()))
+
+
+def drop_short_tracks(
+    ids_by_frame: dict[int, tuple[int, ...]], min_track_frames: int
+) -> tuple[dict[int, tuple[int, ...]], dict[int, list[int]]]:
+    """Remove every id visible in fewer than ``min_track_frames`` frames from every frame.
+
+    Returns:
+        ``(kept, dropped)``: the ids per frame without the short tracks (same frames, same
+        order), and the frames of each dropped id.
+
+    >>> drop_short_tracks({0: (1,), 1: (1, 9), 2: (1,)}, 2)
+    ({0: (1,), 1: (1,), 2: (1,)}, {9: [1]})
+    """
+    dropped = {
+        instance_id: frames
+        for instance_id, frames in track_frames(ids_by_frame).items()
+        if len(frames) < min_track_frames
+    }
+    kept = {
+        frame: tuple(i for i in ids if i not in dropped) for frame, ids in ids_by_frame.items()
+    }
+    return kept, dropped
+
+
 def group_frames(ids_by_frame: dict[int, tuple[int, ...]]) -> list[tuple[int, ...]]:
     """Runs of consecutive frames (in the given order) with the same non-empty tuple of ids.
 
@@ -174,13 +217,28 @@ def spread_evenly(frames: list[int], count: int) -> list[int]:
 
 
 def find_targets(
-    ids_by_frame: dict[int, tuple[int, ...]], config: TargetConfig, sequence_name: str
+    ids_by_frame: dict[int, tuple[int, ...]],
+    config: TargetConfig,
+    sequence_name: str,
+    min_track_frames: int = 1,
 ) -> tuple[list[Target], list[SkippedTarget]]:
     """All targets of a sequence and the groups skipped for lack of sources.
 
     Args:
         ids_by_frame: visible ids per frame, in frame order (:func:`visible_ids_by_frame`).
+        min_track_frames: ids visible in fewer frames are dropped from the group keys and the
+            co-visibility counts (:func:`drop_short_tracks`), each drop logged at WARNING;
+            1 (the released code) drops nothing.
     """
+    original = ids_by_frame
+    ids_by_frame, dropped = drop_short_tracks(ids_by_frame, min_track_frames)
+    for instance_id, frames in dropped.items():
+        log.warning(
+            "%s: instance %d visible in only %d frame(s) (%s), fewer than min_track_frames=%d: "
+            "dropped from the group keys, not labeled", sequence_name, instance_id, len(frames),
+            ", ".join(map(str, frames[:8])) + (", ..." if len(frames) > 8 else ""),
+            min_track_frames,
+        )
     targets, skipped = [], []
     for group in group_frames(ids_by_frame):
         target_frame = middle(group)
@@ -197,5 +255,8 @@ def find_targets(
             group_frames=group,
             source_frames=tuple(spread_evenly(window, config.num_sources)),
             instance_ids=ids_by_frame[target_frame],
+            dropped_ids=tuple(sorted(
+                {i for frame in group for i in original[frame]} & set(dropped)
+            )),
         ))
     return targets, skipped
