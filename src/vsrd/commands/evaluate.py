@@ -34,6 +34,10 @@ class Evaluate:
     other kind is ignored (matched predictions are neither true nor false positives)."""
     metric_set: Literal["all", "r40", "r11"] = "all"
     """Recall sampling to report: R40 (40 recall positions), R11 (11), or both."""
+    calibration: bool = False
+    """Also report whether the confidence ranks label quality: Spearman's rank correlation of
+    each prediction's score with its BEV IoU (Hungarian-paired GT per frame, 0 if unpaired) and
+    the mean IoU per score bin (JSON key ``calibration``; ``vsrd.calibration``)."""
 
     def run(self) -> None:
         recall_sets = {"all": ("AP40", "AP11"), "r40": ("AP40",), "r11": ("AP11",)}
@@ -46,6 +50,11 @@ class Evaluate:
             config=config,
         )
         print(format_table(results))
+        if self.calibration:
+            from vsrd.calibration import calibrate_directories, format_calibration
+
+            results["calibration"] = calibrate_directories(self.gt, self.pred)
+            print(format_calibration(results["calibration"]))
         if self.json is not None:
             write_text_atomic(self.json, json.dumps(results, indent=2) + "\n")
             print(f"wrote {self.json}")
