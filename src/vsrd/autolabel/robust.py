@@ -1,0 +1,270 @@
+"""Robust pieces of the fit for segmenter masks and odometry poses (issue 12).
+
+Each piece is a pure function the optimisation loop calls where the plain term would go; all
+are off in the ``paper`` preset (the released code's behaviour):
+
+- :func:`robust_view_weights` / :func:`robust_projection_loss`: the projection loss as an
+  M-estimator over views. Each (view, instance) residual is weighed by how well it agrees with
+  that instance's other views (Cauchy or Geman-McClure weights at a scale set by the
+  instance's median residual, or a trimmed mean), so one bad mask (a merged neighbour, a cut or
+  a false blob) cannot pull a box.
+- :func:`silhouette_known`: where an instance has no mask in a view, its silhouette there is
+  *unknown* (a missed detection), not background, unless its current box projects well inside
+  the image, large enough to pass the size thresholds, and clear of other instances' masks
+  (which could hide it).
+- :func:`clearance_projected_boxes`: the 2D box a car's *mask* has, given its 3D box: the body
+  stands ``ground_clearance`` above the box bottom (bumpers, sills) and only the wheels, set in
+  from the box's ends and sides, reach the ground; the mask's bottom edge is the lower of the
+  two, not the box's bottom corner.
+- :func:`fill_under_body`: the silhouette target of a car mask with the gap between its wheels
+  (the road seen under the body, inside the mask's convex hull and below mask pixels) filled, so
+  the silhouette loss of a cuboid does not shrink the box to avoid it.
+
+Frames: boxes in the target's gravity-aligned frame; pixels; metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import cv2
+import numpy as np
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+from vsrd.autolabel.losses import box_diou
+from vsrd.geometry import project_boxes
+
+
+@dataclass(frozen=True)
+class RobustConfig:
+    """Robust fitting of boxes to imperfect masks and poses (:mod:`vsrd.autolabel.robust`).
+    ``RobustConfig()`` turns nothing on (the released code's behaviour)."""
+
+    view_weighting: Literal["none", "cauchy", "geman-mcclure", "trimmed"] = "none"
+    """Projection loss over views: plain mean ("none"), or an M-estimator whose weights fall as a
+    view's residual exceeds ``scale_factor`` x the instance's median residual over its views."""
+    scale_factor: float = 2.0
+    """Robust scale = max(``min_scale``, this x the instance's median per-view residual)."""
+    min_scale: float = 2.0
+    """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
+    trim_fraction: float = 0.25
+    """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    missing_mask_unknown: bool = False
+    """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
+    unless :func:`silhouette_known` says it would have been seen."""
+    inside_margin_px: float = 20.0
+    """A box counts as well inside a view if its projection keeps this far from the borders."""
+    occlusion_overlap: float = 0.1
+    """...and no other instance's mask box covers more than this share of it."""
+    min_box_side_px: float = 16.0
+    """...and its projection is at least this large (the visibility threshold)."""
+    ground_clearance: float = 0.0
+    """Height (m) of the car body above the box bottom for the projection loss
+    (:func:`clearance_projected_boxes`); 0 = the box's own 2D box (released code)."""
+    wheel_inset_length: float = 0.18
+    """Wheel contacts sit this fraction of the length in from the box's ends."""
+    wheel_inset_width: float = 0.1
+    """Wheel contacts sit this many metres in from the box's sides."""
+    fill_under_body: bool = False
+    """Silhouette targets with the gap between the wheels filled (:func:`fill_under_body`)."""
+    min_track_frames: int = 1
+    """Ids visible in fewer frames are dropped from the group keys
+    (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
+
+
+def per_view_projection_residual(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, "V N"]:
+    """The projection loss of each (view, instance) pair: ``huber_weight * smooth_l1`` (beta
+    1 px, mean of the 4 coordinates) ``+ diou_weight * (1 - DIoU)``, as
+    :func:`vsrd.autolabel.losses.projection_loss` averages it."""
+    huber = torch.nn.functional.smooth_l1_loss(projected, mask_boxes, reduction="none", beta=1.0)
+    return huber_weight * huber.mean(dim=-1) + diou_weight * (1 - box_diou(projected, mask_boxes))
+
+
+def robust_view_weights(
+    residual: Float[Tensor, "V N"],
+    visible: Bool[Tensor, "V N"],
+    config: RobustConfig,
+) -> Float[Tensor, "V N"]:
+    """Weight of each (view, instance) residual (detached, in [0, 1]; 0 where not visible).
+
+    Scale ``s_n = max(min_scale, scale_factor * median_v r_vn)`` over the views where instance
+    ``n`` is visible; Cauchy ``w = 1 / (1 + (r/s)^2)``, Geman-McClure ``w = 1 / (1 + (r/s)^2)^2``,
+    trimmed: 1 for all but the worst ``trim_fraction`` of the visible views (at least one view is
+    always kept). "none": 1 where visible.
+
+    Example:
+        >>> r = torch.tensor([[1.0], [1.5], [1.2], [40.0]])
+        >>> w = robust_view_weights(r, torch.ones(4, 1, dtype=torch.bool),
+        ...                         RobustConfig(view_weighting="cauchy"))
+        >>> [round(float(v), 3) for v in w[:, 0]]
+        [0.852, 0.719, 0.8, 0.004]
+    """
+    residual = residual.detach()
+    visible_f = visible.to(residual.dtype)
+    if config.view_weighting == "none":
+        return visible_f
+    masked = torch.where(visible, residual, torch.full_like(residual, float("nan")))
+    if config.view_weighting == "trimmed":
+        counts = visible.sum(dim=0)
+        keep = torch.clamp(counts - torch.floor(counts * config.trim_fraction).long(), min=1)
+        order = torch.where(visible, residual, torch.full_like(residual, float("inf")))
+        ranks = order.argsort(dim=0).argsort(dim=0)
+        return (visible & (ranks < keep[None, :])).to(residual.dtype)
+    median = torch.nanmedian(masked, dim=0).values.nan_to_num(0.0)
+    scale = torch.clamp(config.scale_factor * median, min=config.min_scale)
+    ratio = (residual / scale[None, :]) ** 2
+    if config.view_weighting == "cauchy":
+        weights = 1.0 / (1.0 + ratio)
+    elif config.view_weighting == "geman-mcclure":
+        weights = 1.0 / (1.0 + ratio) ** 2
+    else:
+        raise ValueError(f"unknown view weighting {config.view_weighting!r}")
+    return weights * visible_f
+
+
+def robust_projection_loss(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    visible: Bool[Tensor, "V N"],
+    config: RobustConfig,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, ""]:
+    """The multi-view projection loss with :func:`robust_view_weights` (iteratively reweighted:
+    the weights come from the current residuals, detached): ``sum w r / sum w``, normalised so
+    that with all weights 1 it equals :func:`vsrd.autolabel.losses.projection_loss`.
+
+    Example:
+        >>> box = torch.tensor([[[0.0, 0.0, 10.0, 10.0]]])
+        >>> float(robust_projection_loss(box, box, torch.tensor([[True]]), RobustConfig()))
+        0.0
+    """
+    residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
+    weights = robust_view_weights(residual, visible, config)
+    # Each instance keeps its share of the total (its visible views), whatever its weights.
+    per_instance = (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
+    views = visible.to(residual.dtype).sum(dim=0)
+    return (per_instance * views).sum() / views.sum().clamp(min=1.0)
+
+
+def silhouette_known(
+    mask_visible: Bool[Tensor, "V N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    projected: Float[Tensor, "V N 4"],
+    projected_valid: Bool[Tensor, "V N"],
+    image_size: tuple[int, int],
+    config: RobustConfig,
+) -> Bool[Tensor, "V N"]:
+    """Whether instance ``n``'s silhouette in view ``v`` is known: it has a mask there, or
+    ``config.missing_mask_unknown`` is off, or it has none although its (current) box projects
+    at least ``inside_margin_px`` inside the image, with both sides >= ``min_box_side_px`` and
+    no other visible instance's mask box covering more than ``occlusion_overlap`` of it (then
+    the missing mask is real evidence of absence)."""
+    if not config.missing_mask_unknown:
+        return torch.ones_like(mask_visible)
+    with torch.no_grad():
+        width, height = image_size
+        margin = config.inside_margin_px
+        x1, y1, x2, y2 = projected.unbind(dim=-1)
+        inside = (x1 >= margin) & (y1 >= margin) & (x2 <= width - 1 - margin) & (y2 <= height - 1 - margin)
+        large = ((x2 - x1) >= config.min_box_side_px) & ((y2 - y1) >= config.min_box_side_px)
+        pairs = (projected.shape[0], projected.shape[1], mask_boxes.shape[1], 4)
+        a = projected[:, :, None, :].expand(pairs)
+        b = mask_boxes[:, None, :, :].expand(pairs)
+        low = torch.maximum(a[..., :2], b[..., :2])
+        high = torch.minimum(a[..., 2:], b[..., 2:])
+        overlap = (high - low).clamp(min=0).prod(dim=-1)
+        area = ((x2 - x1).clamp(min=0) * (y2 - y1).clamp(min=0)).clamp(min=1e-9)
+        share = overlap / area[:, :, None]
+        others = mask_visible[:, None, :] & ~torch.eye(
+            projected.shape[1], mask_boxes.shape[1], dtype=torch.bool, device=projected.device
+        )[None]
+        occluded = ((share > config.occlusion_overlap) & others).any(dim=-1)
+        expected = projected_valid & inside & large & ~occluded
+        return mask_visible | expected
+
+
+def clearance_projected_boxes(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, " N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    near: float,
+    config: RobustConfig,
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """The 2D box a car's mask has, given its 3D box (gravity-aligned frame, y down): the union
+    of the body's 2D box (the box with its bottom raised by ``ground_clearance``) and that of the
+    wheel contacts (a flat rectangle on the box bottom, ``wheel_inset_length * l`` in from the
+    ends and ``wheel_inset_width`` m in from the sides). With ``ground_clearance == 0`` this is
+    :func:`vsrd.geometry.project_boxes`.
+
+    Example:
+        >>> eye = torch.eye(4)[None]
+        >>> k = torch.tensor([[500.0, 0, 500], [0, 500.0, 200], [0, 0, 1]])
+        >>> box = (torch.tensor([[0.0, 0.8, 10.0]]), torch.tensor([[4.0, 1.6, 1.8]]),
+        ...        torch.tensor([0.3]))
+        >>> plain, _ = project_boxes(*box, eye, k, (1000, 400), 0.1)
+        >>> mask, _ = clearance_projected_boxes(*box, eye, k, (1000, 400), 0.1,
+        ...                                     RobustConfig(ground_clearance=0.3))
+        >>> bool(mask[0, 0, 3] < plain[0, 0, 3]), bool(torch.allclose(mask[..., :3], plain[..., :3]))
+        (True, True)
+    """
+    if config.ground_clearance <= 0:
+        return project_boxes(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)
+    clearance = torch.minimum(torch.full_like(size[:, 1], config.ground_clearance), 0.5 * size[:, 1])
+    body_centre = torch.stack([centre[:, 0], centre[:, 1] - clearance / 2, centre[:, 2]], dim=-1)
+    body_size = torch.stack([size[:, 0], size[:, 1] - clearance, size[:, 2]], dim=-1)
+    body, body_valid = project_boxes(body_centre, body_size, yaw, aligned_to_view, intrinsics,
+                                     image_size, near)
+    thin = 1e-2
+    wheel_centre = torch.stack([centre[:, 0], centre[:, 1] + size[:, 1] / 2 - thin / 2, centre[:, 2]],
+                               dim=-1)
+    wheel_size = torch.stack([
+        size[:, 0] * (1 - 2 * config.wheel_inset_length),
+        torch.full_like(size[:, 1], thin),
+        (size[:, 2] - 2 * config.wheel_inset_width).clamp(min=thin),
+    ], dim=-1)
+    wheels, wheels_valid = project_boxes(wheel_centre, wheel_size, yaw, aligned_to_view,
+                                         intrinsics, image_size, near)
+    both = body_valid & wheels_valid
+    union = torch.stack([
+        torch.minimum(body[..., 0], wheels[..., 0]), body[..., 1],
+        torch.maximum(body[..., 2], wheels[..., 2]), torch.maximum(body[..., 3], wheels[..., 3]),
+    ], dim=-1)
+    boxes = torch.where(both[..., None], union, torch.where(body_valid[..., None], body, wheels))
+    return boxes, body_valid | wheels_valid
+
+
+def fill_under_body(mask: np.ndarray) -> np.ndarray:
+    """A car mask with the gap under its body filled: pixels inside the mask's convex hull that
+    have a mask pixel above them in their column (the road seen between the wheels and under
+    the bumpers' chamfers); the region above the hood and roof slopes is left as it is.
+
+    Args:
+        mask: (H, W) bool, one instance.
+
+    Returns:
+        (H, W) bool, a superset of ``mask``.
+
+    >>> m = np.zeros((6, 7), bool); m[1:3, 1:6] = True; m[3:5, 1] = m[3:5, 5] = True
+    >>> bool(fill_under_body(m)[1:5, 1:6].all())
+    True
+    """
+    if not mask.any():
+        return mask.copy()
+    points = cv2.findNonZero(mask.astype(np.uint8))
+    hull = cv2.convexHull(points)
+    inside = np.zeros(mask.shape, dtype=np.uint8)
+    cv2.fillConvexPoly(inside, hull, 1)
+    below_mask = np.maximum.accumulate(mask, axis=0)
+    return mask | (inside.astype(bool) & below_mask)
