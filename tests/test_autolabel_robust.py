@@ -147,3 +147,24 @@ def test_fill_under_body_fills_the_wheel_gap_not_the_sky():
     assert not filled[2, 5], "beside the cabin is sky: nothing above it"
     assert not filled[17, 15], "below the wheels stays background"
     assert (filled | ~mask).all() and (filled >= mask).all()
+
+
+def test_view_consistency_confidence_ranks_a_box_seen_in_few_views_lower():
+    from vsrd.autolabel.view_confidence import view_consistency_confidence
+
+    views = driving_views(8)
+    truth, valid = project_boxes(*TRUE_BOX, views, K, IMAGE, 0.1)
+    # Instance 0 fits everywhere and is seen in all 8 views; instance 1 (same geometry) fits as
+    # well but is seen in 2; instance 2 is seen in all but its box is off by 12 px.
+    projected = truth.repeat(1, 3, 1)
+    masks = projected.clone()
+    masks[:, 2] += torch.tensor([12.0, 0.0, 12.0, 0.0])
+    seen = torch.ones(8, 3, dtype=torch.bool)
+    seen[2:, 1] = False
+    confidence = view_consistency_confidence(projected, valid.repeat(1, 3), masks, seen)
+    assert float(confidence[0]) == pytest.approx(1.0)
+    assert float(confidence[1]) == pytest.approx(0.5)  # IoU 1 x (2 / 8) ** 0.5
+    assert 0.5 < float(confidence[2]) < float(confidence[0])
+    never = view_consistency_confidence(projected, valid.repeat(1, 3), masks,
+                                        torch.zeros(8, 3, dtype=torch.bool))
+    assert never.tolist() == [0.0, 0.0, 0.0]

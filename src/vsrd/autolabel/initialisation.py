@@ -20,6 +20,8 @@ gravity-aligned frame (``p_camera = aligned_to_camera @ p_aligned``); metres, ra
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
@@ -48,6 +50,7 @@ def boxes_from_mask_boxes(
     aligned_to_camera: Float[Tensor, "3 3"],
     image_size: tuple[int, int],
     config: InitialisationConfig = InitialisationConfig(),
+    wheel_inset: tuple[float, float] = (0.0, 0.0),
 ) -> tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]:
     """Single-view estimate of each box from its mask box in the target view.
 
@@ -56,6 +59,11 @@ def boxes_from_mask_boxes(
         intrinsics: pinhole matrix of the target camera.
         aligned_to_camera: rotation from the gravity-aligned frame to the target camera.
         image_size: (W, H).
+        wheel_inset: where the mask's bottom edge meets the ground is a wheel contact, set in
+            from the box's ends by this fraction of the length and from its sides by this many
+            metres (``RobustConfig.wheel_inset_length`` / ``wheel_inset_width``); the centre lies
+            behind it by the support of that inset footprint. (0, 0): the box's own footprint
+            (the mask bottom taken as the box's bottom edge).
 
     Returns:
         ``(centre, size (l, h, w), yaw)`` in the gravity-aligned frame.
@@ -95,7 +103,11 @@ def boxes_from_mask_boxes(
     visible_point = torch.where(use_ground[:, None], ground_point, height_point)
     horizontal = torch.stack([visible_point[:, 0], visible_point[:, 2]], dim=-1)
     viewing = horizontal / horizontal.norm(dim=-1, keepdim=True).clamp(min=1e-6)
-    behind = _support(viewing, size, yaw)
+    inset_length, inset_width = wheel_inset
+    contact_size = torch.stack([
+        size[:, 0] * (1 - 2 * inset_length), size[:, 1], (size[:, 2] - 2 * inset_width).clamp(min=0.0)
+    ], dim=-1)
+    behind = _support(viewing, torch.where(use_ground[:, None], contact_size, size), yaw)
     centre_x = visible_point[:, 0] + behind * viewing[:, 0]
     centre_z = visible_point[:, 2] + behind * viewing[:, 1]
     centre_y = torch.where(
@@ -121,12 +133,17 @@ def refine_by_projection(
     near: float = 0.1,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
 ) -> tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]:
     """Per box, fit ``yaw_hypotheses`` yaws to the multi-view projection loss; keep the best.
 
     Every hypothesis of every box is one box of a single :class:`BoxParameters` (``N * K``
     boxes), so the search is one small batched Adam run; box ``n`` is compared with mask column
     ``n`` in every view where that instance is visible (columns already matched).
+
+    ``project`` maps ``(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)`` to
+    the 2D boxes compared with the masks (default :func:`vsrd.geometry.project_boxes`; e.g.
+    :func:`vsrd.autolabel.robust.clearance_projected_boxes` with its config bound).
 
     Returns:
         ``(centre, size, yaw)`` of the winning hypotheses, gravity-aligned frame, detached.
@@ -146,7 +163,7 @@ def refine_by_projection(
 
     def per_box_loss() -> Tensor:
         box_centre, box_size, box_yaw = boxes.decode()
-        projected, _ = project_boxes(
+        projected, _ = project(
             box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(

@@ -1,0 +1,58 @@
+"""Confidence from view consistency: does the box fit the masks in *all* the views that saw
+the target (its optimisation views and its group), and did they see it?
+
+The paper's confidence (:mod:`vsrd.autolabel.confidence`) is the mean 2D IoU over the group's
+frames: consecutive frames around the target, often only a few, where a box's depth error barely
+shows (no parallax), and where a car cut by the image border fits its clipped mask box whatever
+its depth. Here:
+
+``C_n = mean_v IoU(proj_vn, mask_vn) * (seen_n / V) ** visible_power``
+
+over the ``V`` views given (the target's optimisation views and its group frames), the mean
+over the views where instance ``n`` has a mask (``seen_n`` of them): wide-baseline views expose
+depth errors, and a car seen in few views (near, cut by the border, occluded) is less certain.
+Projected boxes may come from :func:`vsrd.autolabel.robust.clearance_projected_boxes`, so a
+right box is not marked down for the gap between a mask's bottom and the box's bottom corner.
+On exact synthetic data (55 boxes of 6 targets) Spearman with the BEV IoU at the target frame
+rose from 0.57 (paper) to 0.81 (bench/autolabel_robust.md).
+"""
+
+from __future__ import annotations
+
+import torch
+from jaxtyping import Bool, Float
+from torch import Tensor
+
+from vsrd.autolabel.losses import box_iou
+
+
+def view_consistency_confidence(
+    projected: Float[Tensor, "V N 4"],
+    projected_valid: Bool[Tensor, "V N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    visible_power: float = 0.5,
+) -> Float[Tensor, " N"]:
+    """Per box, the mean IoU of its projections with its instance's mask boxes over the views
+    where that instance has a mask, times the share of views with a mask to ``visible_power``;
+    in [0, 1], 0 for a box whose instance is never seen.
+
+    Args:
+        projected: the boxes' 2D boxes in each view (pixels); column ``n`` is instance ``n``.
+        projected_valid: whether box ``n`` projects into view ``v`` (IoU 0 where not).
+        mask_boxes: the instances' tight mask boxes (pixels), same columns.
+        mask_visible: whether instance ``n`` has a mask in view ``v``.
+
+    Example:
+        >>> box = torch.tensor([[[0.0, 0.0, 10.0, 10.0]]]).repeat(4, 1, 1)
+        >>> seen = torch.tensor([[True], [True], [False], [False]])
+        >>> view_consistency_confidence(box, torch.ones(4, 1, dtype=torch.bool), box, seen)
+        tensor([0.7071])
+    """
+    with torch.no_grad():
+        iou = box_iou(projected, mask_boxes) * projected_valid.to(projected.dtype)
+        seen = mask_visible.to(projected.dtype)
+        count = seen.sum(dim=0)
+        mean_iou = (iou * seen).sum(dim=0) / count.clamp(min=1.0)
+        share = count / max(projected.shape[0], 1)
+        return (mean_iou * share**visible_power).clamp(0.0, 1.0)
