@@ -5,7 +5,8 @@ A part is a plain function (or a small class) in one of the registries below, ch
 
 - **initialiser** ``(views, config) -> BoxStart``: where the boxes start. ``shared_start``
   (paper: every box at ``config.boxes.initial_*``), ``mask_start`` (fast: the mask / ground-plane
-  estimate refined by projection, :mod:`vsrd.autolabel.initialisation`).
+  estimate refined by projection, :mod:`vsrd.autolabel.initialisation`; with
+  ``config.robust.ground_clearance`` the mask bottom is a wheel contact).
 - **motion** ``(scene, views) -> ViewBoxes``: the boxes at each view's time, the one place
   where per-view boxes come from the box parameters. ``static`` (the same box in every view).
   A motion model (per-box velocity, ``views.timestamps``) is a new entry here.
@@ -21,6 +22,7 @@ Frames: the target's gravity-aligned frame; metres, radians, pixels.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -30,6 +32,7 @@ from torch import Tensor
 
 from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.robust import clearance_projected_boxes
 from vsrd.autolabel.scene import SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
@@ -107,10 +110,12 @@ def shared_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
 def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     """One box per target instance (column order of ``views``) from its target-view mask box:
     the single-view estimate, then the projection-only refinement (fast)."""
-    init = fast_settings(config).initialisation
+    init, robust = fast_settings(config).initialisation, config.robust
+    clearance = robust.ground_clearance > 0
     start = boxes_from_mask_boxes(
         views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
         views.image_size, init,
+        wheel_inset=(robust.wheel_inset_length, robust.wheel_inset_width) if clearance else (0.0, 0.0),
     )
     start = tuple(value.to(views.mask_boxes.dtype).to(views.mask_boxes.device) for value in start)
     if init.yaw_hypotheses < 1 or init.search_steps < 1:
@@ -120,6 +125,7 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
         config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
         diou_weight=config.losses.diou_weight,
+        project=functools.partial(clearance_projected_boxes, config=robust),
     )
 
 

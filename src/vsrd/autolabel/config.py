@@ -251,6 +251,50 @@ class FastConfig:
 
 
 @dataclass(frozen=True)
+class RobustConfig:
+    """Robust fitting of boxes to imperfect masks and poses (:mod:`vsrd.autolabel.robust`).
+    ``RobustConfig()`` turns nothing on (the released code's behaviour)."""
+
+    view_weighting: Literal["none", "cauchy", "geman-mcclure", "trimmed"] = "none"
+    """Projection loss over views: plain mean ("none"), or an M-estimator whose weights fall as a
+    view's residual exceeds ``scale_factor`` x the instance's median residual over its views."""
+    scale_factor: float = 2.0
+    """Robust scale = max(``min_scale``, this x the instance's median per-view residual)."""
+    min_scale: float = 2.0
+    """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
+    trim_fraction: float = 0.25
+    """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    missing_mask_unknown: bool = False
+    """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
+    unless :func:`silhouette_known` says it would have been seen."""
+    inside_margin_px: float = 20.0
+    """A box counts as well inside a view if its projection keeps this far from the borders."""
+    occlusion_overlap: float = 0.1
+    """...and no other instance's mask box covers more than this share of it."""
+    min_box_side_px: float = 16.0
+    """...and its projection is at least this large (the visibility threshold)."""
+    ground_clearance: float = 0.0
+    """Height (m) of the car body above the box bottom for the projection loss
+    (:func:`clearance_projected_boxes`); 0 = the box's own 2D box (released code)."""
+    wheel_inset_length: float = 0.18
+    """Wheel contacts sit this fraction of the length in from the box's ends."""
+    wheel_inset_width: float = 0.1
+    """Wheel contacts sit this many metres in from the box's sides."""
+    fill_under_body: bool = False
+    """Silhouette targets with the gap between the wheels filled (:func:`fill_under_body`)."""
+    silhouette_view_weights: bool = False
+    """Weigh each ray's silhouette BCE for instance ``n`` by the robust weight of its view's
+    projection residual for ``n`` (a mask that disagrees with the other views pulls less)."""
+    min_track_frames: int = 1
+    """Ids visible in fewer frames are dropped from the group keys
+    (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
+    confidence: Literal["paper", "view-consistency"] = "paper"
+    """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
+    over the optimisation and group views x sqrt(share of views with a mask)
+    (:mod:`vsrd.autolabel.view_confidence`)."""
+
+
+@dataclass(frozen=True)
 class AutolabelConfig:
     """Everything that determines a labeling run."""
 
@@ -266,6 +310,8 @@ class AutolabelConfig:
     fast: FastConfig | None = None
     """None: the loop with the paper's parts; else its fast parts with these settings
     (:func:`vsrd.autolabel.components.components_for`)."""
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    """Robust fitting to imperfect masks and poses (all off by default: the released code)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-able values."""

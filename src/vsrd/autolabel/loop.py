@@ -32,6 +32,7 @@ from vsrd.autolabel.components import (
     BoxStart,
     LoopComponents,
     StepSchedule,
+    ViewBoxes,
     components_for,
     project_view_boxes,
 )
@@ -40,6 +41,12 @@ from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
 from vsrd.autolabel.losses import projection_loss, silhouette_loss
 from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
+from vsrd.autolabel.robust import (
+    project_mask_boxes,
+    robust_projection_loss,
+    silhouette_ray_weights,
+    weighted_silhouette_loss,
+)
 from vsrd.autolabel.scene import SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 
@@ -149,6 +156,19 @@ def scene_state_on_cpu(scene: SilhouetteScene) -> dict[str, Tensor]:
     return {name: value.detach().cpu().clone() for name, value in scene.state_dict().items()}
 
 
+def project_for_masks(
+    boxes: ViewBoxes, views: TargetViews, config: AutolabelConfig
+) -> tuple[Float[Tensor, "V N 4"], Tensor]:
+    """The 2D boxes the masks are compared with: the boxes' own (paper), or with
+    ``config.robust.ground_clearance`` the mask-like box of body and wheel contacts
+    (:func:`vsrd.autolabel.robust.project_mask_boxes`)."""
+    near = config.optim.projection_near
+    if config.robust.ground_clearance <= 0:
+        return project_view_boxes(boxes, views, near)
+    return project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+                              views.intrinsics, views.image_size, near, config.robust)
+
+
 def loss_terms(
     projected: Float[Tensor, "V N 4"],
     views: TargetViews,
@@ -160,19 +180,31 @@ def loss_terms(
 ) -> dict[str, Float[Tensor, ""]]:
     """The loss terms of one step, unweighted: ``projection`` (all views where the matched
     instance is visible), ``silhouette`` (BCE of the rendered rays, when rendered) and
-    ``eikonal`` (when the residual field is on). Absent terms are 0."""
-    losses = config.losses
+    ``eikonal`` (when the residual field is on). Absent terms are 0. ``config.robust`` may
+    weigh the views of the projection loss and the rays of the silhouette loss
+    (:mod:`vsrd.autolabel.robust`)."""
+    losses, robust = config.losses, config.robust
     zero = projected.new_zeros(())
+    mask_boxes = views.mask_boxes[:, instance_of_box]
+    mask_visible = views.mask_visible[:, instance_of_box]
+    project_loss = projection_loss if robust.view_weighting == "none" else (
+        lambda *args, **kwargs: robust_projection_loss(*args, config=robust, **kwargs))
     terms = {
-        "projection": projection_loss(
-            projected, views.mask_boxes[:, instance_of_box], views.mask_visible[:, instance_of_box],
+        "projection": project_loss(
+            projected, mask_boxes, mask_visible,
             huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
         ),
         "silhouette": zero,
         "eikonal": zero,
     }
     if rendered is not None:
-        terms["silhouette"] = silhouette_loss(rendered.labels, batch.targets[:, instance_of_box])
+        targets = batch.targets[:, instance_of_box]
+        weights = silhouette_ray_weights(
+            projected.detach(), mask_boxes, mask_visible, batch.views, views.image_size, robust,
+            huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
+        )
+        terms["silhouette"] = (silhouette_loss(rendered.labels, targets) if weights is None
+                               else weighted_silhouette_loss(rendered.labels, targets, weights))
         if schedule.residual_on:
             terms["eikonal"] = rendered.eikonal
     return terms
@@ -235,8 +267,7 @@ def optimise_target(
     nonfinite_steps, step = 0, -1
     for step in range(optim.steps):
         schedule = step_schedule(step, config)
-        projected, _ = project_view_boxes(boxes_per_view(scene, views), views,
-                                          optim.projection_near)
+        projected, _ = project_for_masks(boxes_per_view(scene, views), views, config)
         if step % parts.rematch_every == 0:
             instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         rendered = batch = None
@@ -268,8 +299,7 @@ def optimise_target(
         log.warning("%d of %d steps had non-finite gradients and were skipped",
                     nonfinite_steps, step + 1)
     with torch.no_grad():
-        projected, _ = project_view_boxes(boxes_per_view(scene, views), views,
-                                          optim.projection_near)
+        projected, _ = project_for_masks(boxes_per_view(scene, views), views, config)
         instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         centre, size, yaw = scene.boxes.decode()
     return OptimisedBoxes(

@@ -86,6 +86,7 @@ def target_record(
         "group_frames": list(target.group_frames),
         "source_frames": list(target.source_frames),
         "instance_ids": list(target.instance_ids),
+        "dropped_ids": list(target.dropped_ids),
         "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),
         "boxes": [
             {

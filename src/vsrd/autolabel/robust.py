@@ -25,54 +25,15 @@ Frames: boxes in the target's gravity-aligned frame; pixels; metres.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Literal
-
 import cv2
 import numpy as np
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
-from vsrd.autolabel.losses import box_diou
+from vsrd.autolabel.config import RobustConfig
+from vsrd.autolabel.losses import PROBABILITY_CLAMP, box_diou
 from vsrd.geometry import project_boxes
-
-
-@dataclass(frozen=True)
-class RobustConfig:
-    """Robust fitting of boxes to imperfect masks and poses (:mod:`vsrd.autolabel.robust`).
-    ``RobustConfig()`` turns nothing on (the released code's behaviour)."""
-
-    view_weighting: Literal["none", "cauchy", "geman-mcclure", "trimmed"] = "none"
-    """Projection loss over views: plain mean ("none"), or an M-estimator whose weights fall as a
-    view's residual exceeds ``scale_factor`` x the instance's median residual over its views."""
-    scale_factor: float = 2.0
-    """Robust scale = max(``min_scale``, this x the instance's median per-view residual)."""
-    min_scale: float = 2.0
-    """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
-    trim_fraction: float = 0.25
-    """"trimmed": the worst this fraction of an instance's views get weight 0."""
-    missing_mask_unknown: bool = False
-    """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
-    unless :func:`silhouette_known` says it would have been seen."""
-    inside_margin_px: float = 20.0
-    """A box counts as well inside a view if its projection keeps this far from the borders."""
-    occlusion_overlap: float = 0.1
-    """...and no other instance's mask box covers more than this share of it."""
-    min_box_side_px: float = 16.0
-    """...and its projection is at least this large (the visibility threshold)."""
-    ground_clearance: float = 0.0
-    """Height (m) of the car body above the box bottom for the projection loss
-    (:func:`clearance_projected_boxes`); 0 = the box's own 2D box (released code)."""
-    wheel_inset_length: float = 0.18
-    """Wheel contacts sit this fraction of the length in from the box's ends."""
-    wheel_inset_width: float = 0.1
-    """Wheel contacts sit this many metres in from the box's sides."""
-    fill_under_body: bool = False
-    """Silhouette targets with the gap between the wheels filled (:func:`fill_under_body`)."""
-    min_track_frames: int = 1
-    """Ids visible in fewer frames are dropped from the group keys
-    (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
 
 
 def per_view_projection_residual(
@@ -268,3 +229,72 @@ def fill_under_body(mask: np.ndarray) -> np.ndarray:
     cv2.fillConvexPoly(inside, hull, 1)
     below_mask = np.maximum.accumulate(mask, axis=0)
     return mask | (inside.astype(bool) & below_mask)
+
+
+def project_mask_boxes(
+    centre: Float[Tensor, "*v N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, "*v N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    near: float,
+    config: RobustConfig,
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """:func:`clearance_projected_boxes` of static boxes (``centre`` (N, 3)) or of boxes given
+    per view (``centre`` (V, N, 3), ``yaw`` (V, N), as a motion model gives them)."""
+    if centre.dim() == 2:
+        return clearance_projected_boxes(centre, size, yaw, aligned_to_view, intrinsics,
+                                         image_size, near, config)
+    per_view = [
+        clearance_projected_boxes(centre[v], size, yaw[v], aligned_to_view[v:v + 1], intrinsics,
+                                  image_size, near, config)
+        for v in range(aligned_to_view.shape[0])
+    ]
+    return (torch.cat([boxes for boxes, _ in per_view]),
+            torch.cat([valid for _, valid in per_view]))
+
+
+def silhouette_ray_weights(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    ray_views: Tensor,
+    image_size: tuple[int, int],
+    config: RobustConfig,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, "R N"] | None:
+    """Per ray and instance (columns already matched to the boxes), the weight of its silhouette
+    BCE: 0 where the instance's silhouette in the ray's view is unknown
+    (:func:`silhouette_known`), else 1, times the view's robust projection weight where
+    ``silhouette_view_weights`` is on (a view without the instance's mask, but where it would
+    be seen, keeps weight 1: its evidence is absence). None when neither piece is on."""
+    if not (config.missing_mask_unknown or config.silhouette_view_weights):
+        return None
+    with torch.no_grad():
+        valid = (projected[..., 2] > projected[..., 0]) & (projected[..., 3] > projected[..., 1])
+        weights = silhouette_known(mask_visible, mask_boxes, projected, valid, image_size,
+                                   config).to(projected.dtype)
+        if config.silhouette_view_weights:
+            residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
+            view_weights = robust_view_weights(residual, mask_visible, config)
+            weights = weights * torch.where(mask_visible, view_weights, torch.ones_like(view_weights))
+        return weights[ray_views]
+
+
+def weighted_silhouette_loss(
+    rendered: Float[Tensor, "R N"], targets: Float[Tensor, "R N"], weights: Float[Tensor, "R N"]
+) -> Float[Tensor, ""]:
+    """Binary cross entropy as :func:`vsrd.autolabel.losses.silhouette_loss`, each (ray,
+    instance) term weighted, normalised by the total weight (equal to it for all weights 1).
+
+    Example:
+        >>> from vsrd.autolabel.losses import silhouette_loss
+        >>> r, t = torch.tensor([[0.9, 0.2]]), torch.tensor([[1.0, 0.0]])
+        >>> bool(torch.isclose(weighted_silhouette_loss(r, t, torch.ones(1, 2)), silhouette_loss(r, t)))
+        True
+    """
+    clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
+    terms = torch.nn.functional.binary_cross_entropy(clamped, targets, reduction="none")
+    return (terms * weights).sum() / weights.sum().clamp(min=1e-9)

@@ -38,6 +38,7 @@ from vsrd.autolabel.outputs import (
 )
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
+from vsrd.autolabel.view_confidence import score_view_consistency
 from vsrd.autolabel.views import RefinedMasks, load_views
 from vsrd.data.kitti_labels import KittiObject, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
@@ -90,15 +91,24 @@ def optimise_and_score(
     projection into the group -> confidence and labels -> record. Writes nothing."""
     masks = RefinedMasks(sequence, config.targets.class_name)
     views = load_views(sequence, target, target.view_frames, config.targets,
-                       with_sdfs=config.losses.use_silhouette, masks=masks)
+                       with_sdfs=config.losses.use_silhouette, masks=masks,
+                       fill_under_body=config.robust.fill_under_body)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     group_views = load_views(sequence, target, target.group_frames, config.targets,
                              with_sdfs=False, masks=masks)
     projection = project_group(boxes, group_views, config.optim.projection_near)
-    confidence = score_boxes(projection, group_views)
+    confidence = paper_confidence = score_boxes(projection, group_views)
+    if config.robust.confidence == "view-consistency":
+        frames = tuple(sorted(set(target.view_frames) | set(target.group_frames)))
+        all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
+                               masks=masks)
+        confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
+                                            boxes.instance_ids, all_views, config)
     labels = group_labels(boxes, confidence, group_views, projection)
     record = target_record(target, boxes, confidence, group_views, config)
+    for box, value in zip(record["boxes"], paper_confidence):
+        box["confidence_paper"] = float(value)
     return LabeledTarget(boxes, confidence, labels, record)
 
 
@@ -156,7 +166,8 @@ def plan_targets(
 ) -> tuple[list[Target], list[tuple[int, str]]]:
     """This shard's targets (see :func:`select_targets`) and the groups skipped."""
     ids = visible_ids_by_frame(sequence, config.targets)
-    targets, skipped = find_targets(ids, config.targets, sequence.name)
+    targets, skipped = find_targets(ids, config.targets, sequence.name,
+                                    min_track_frames=config.robust.min_track_frames)
     mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
 
@@ -178,7 +189,8 @@ def label_sequence(
     write_text_atomic(out / "config.json", json.dumps(config.to_dict(), indent=1))
     targets, skipped = plan_targets(sequence, config, shard, max_targets, spread)
     for frame, reason in skipped:
-        log.info("%s: skipping target frame %d: %s", sequence.name, frame, reason)
+        log.warning("%s: skipping target frame %d (its group gets no labels): %s",
+                    sequence.name, frame, reason)
     summary = RunSummary(targets=len(targets), skipped=skipped)
     bar = tqdm(targets, desc=f"autolabel {sequence.name}", unit="target", disable=not progress)
     for target in bar:

@@ -19,11 +19,15 @@ rose from 0.57 (paper) to 0.81 (bench/autolabel_robust.md).
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
+from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.losses import box_iou
+from vsrd.autolabel.robust import project_mask_boxes
+from vsrd.autolabel.views import TargetViews
 
 
 def view_consistency_confidence(
@@ -56,3 +60,28 @@ def view_consistency_confidence(
         mean_iou = (iou * seen).sum(dim=0) / count.clamp(min=1.0)
         share = count / max(projected.shape[0], 1)
         return (mean_iou * share**visible_power).clamp(0.0, 1.0)
+
+
+def score_view_consistency(
+    centre: np.ndarray,
+    size: np.ndarray,
+    yaw: np.ndarray,
+    instance_ids: tuple[int, ...],
+    views: TargetViews,
+    config: AutolabelConfig,
+) -> np.ndarray:
+    """:func:`view_consistency_confidence` of optimised boxes (aligned frame; box ``n`` belongs
+    to ``instance_ids[n]``) over ``views`` (e.g. the target's optimisation and group frames),
+    projected as the loop projects them for the masks
+    (:func:`vsrd.autolabel.robust.project_mask_boxes`). (N,) in [0, 1]."""
+    projected, valid = project_mask_boxes(
+        torch.from_numpy(centre).float(), torch.from_numpy(size).float(),
+        torch.from_numpy(yaw).float(), views.aligned_to_view.cpu(), views.intrinsics.cpu(),
+        views.image_size, config.optim.projection_near, config.robust,
+    )
+    column = {instance_id: c for c, instance_id in enumerate(views.instance_ids)}
+    columns = torch.tensor([column[i] for i in instance_ids], dtype=torch.long)
+    confidence = view_consistency_confidence(
+        projected, valid, views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns]
+    )
+    return confidence.double().numpy()

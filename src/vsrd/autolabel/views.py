@@ -27,6 +27,7 @@ from torch import Tensor
 
 from vsrd.autolabel.config import TargetConfig
 from vsrd.autolabel.rays import stack_instance_sdfs, visibility
+from vsrd.autolabel.robust import fill_under_body as fill_gap
 from vsrd.autolabel.targets import Target, passes_limits, refined_instances
 from vsrd.data.sequence import DataError, Instance, Sequence
 from vsrd.geometry import gravity_alignment
@@ -124,6 +125,7 @@ def load_views(
     config: TargetConfig,
     with_sdfs: bool = True,
     masks: RefinedMasks | None = None,
+    fill_under_body: bool = False,
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
 
@@ -132,6 +134,9 @@ def load_views(
         with_sdfs: also build the per-instance contour distances (needed for ray sampling).
         masks: the target's refined-mask cache (a fresh one if None); pass the same one to
             every load of a target so each frame is refined once.
+        fill_under_body: the contour distances (silhouette targets) come from the masks with
+            the gap under the body filled (:func:`vsrd.autolabel.robust.fill_under_body`);
+            mask boxes are unchanged.
     """
     masks = masks if masks is not None else RefinedMasks(sequence, config.class_name)
     target_pose = checked_pose(sequence, target.target_frame)
@@ -157,7 +162,10 @@ def load_views(
         aligned_to_view=torch.from_numpy(np.stack(transforms).astype(np.float32)),
         mask_boxes=torch.from_numpy(boxes),
         mask_visible=visibility(view_masks, target.instance_ids),
-        instance_sdfs=stack_instance_sdfs(view_masks, target.instance_ids, sequence.image_size)
-        if with_sdfs else None,
+        instance_sdfs=stack_instance_sdfs(
+            [{i: fill_gap(mask) for i, mask in view.items()} for view in view_masks]
+            if fill_under_body else view_masks,
+            target.instance_ids, sequence.image_size,
+        ) if with_sdfs else None,
         timestamps=relative_times(sequence, target.target_frame, tuple(frames)),
     )
