@@ -25,12 +25,13 @@ import argparse
 import dataclasses
 import json
 import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, fast_preset
+from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
@@ -41,20 +42,96 @@ from vsrd.evaluation import evaluate_frames
 
 POSE_NOISE = dict(pose_noise_translation=0.05, pose_noise_rotation=0.2)
 """5 cm / 0.2 degrees per frame (the issue's noise level)."""
+MILD_MASKS = dict(mask_morphology_px=2, mask_blur_px=1.0)
+"""+-2 px morphology, 1 px blur (the issue's mild mask noise)."""
+
+
+@dataclass(frozen=True)
+class SegmenterLike:
+    """Bench-local stand-in for segmenter-like masks and drifting poses, applied to a written
+    sequence (until ``vsrd synth`` has its own options, issue 12's data side): each car mask
+    through a low-resolution mask head (area-downsampled by ``head_factor``, upsampled
+    bilinearly, thresholded at 0.5), missed with probability
+    ``miss_scale * exp(-area / miss_area)`` (small cars more often), ``blobs`` one-frame false
+    positive blobs with fresh ids, and a random-walk drift of the recorded poses
+    (``drift_translation`` m and ``drift_rotation`` degrees per frame and axis) on top of the
+    generator's per-frame noise. Labeling reads the result like any sequence."""
+
+    head_factor: int = 4
+    miss_scale: float = 0.5
+    miss_area: float = 1500.0
+    blobs: int = 3
+    drift_translation: float = 0.0
+    drift_rotation: float = 0.0
+    seed: int = 1
+
+
+def make_segmenter_like(root: Path, sequence_name: str, noise: SegmenterLike) -> None:
+    """Rewrite the instance maps (and, with drift, ``cam0_to_world.txt``) of a written sequence."""
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(noise.seed)
+    folder = root / "data_2d_semantics" / "train" / sequence_name / "image_00" / "instance"
+    files = sorted(folder.glob("*.png"))
+    blob_frames = set(rng.choice(len(files), size=min(noise.blobs, len(files)), replace=False).tolist())
+    for index, path in enumerate(files):
+        values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        height, width = values.shape
+        out = np.where(values // 1000 == 26, 0, values).astype(values.dtype)
+        for value in np.unique(values):
+            if value // 1000 != 26 or value % 1000 == 0:
+                continue
+            mask = values == value
+            if rng.random() < noise.miss_scale * np.exp(-mask.sum() / noise.miss_area):
+                continue
+            small = cv2.resize(mask.astype(np.float32), (width // noise.head_factor,
+                               height // noise.head_factor), interpolation=cv2.INTER_AREA)
+            head = cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
+            out[head & (out == 0)] = value
+        if index in blob_frames:
+            centre = (int(rng.integers(100, width - 100)), int(rng.integers(150, height - 40)))
+            blob = np.zeros((height, width), np.uint8)
+            cv2.ellipse(blob, centre, (30, 18), 0, 0, 360, 1, -1)
+            out[(blob > 0) & (out == 0)] = 26 * 1000 + 900 + index % 90
+        cv2.imwrite(str(path), out)
+    if noise.drift_translation > 0 or noise.drift_rotation > 0:
+        poses = root / "data_poses" / sequence_name / "cam0_to_world.txt"
+        rows = [line.split() for line in poses.read_text().splitlines() if line.strip()]
+        walk_t, walk_r, lines = np.zeros(3), np.zeros(3), []
+        for row in rows:
+            walk_t = walk_t + rng.normal(0, noise.drift_translation, 3)
+            walk_r = walk_r + rng.normal(0, np.radians(noise.drift_rotation), 3)
+            pose = np.array(row[1:], dtype=float).reshape(4, 4)
+            drift = np.eye(4)
+            drift[:3, :3] = Rotation.from_rotvec(walk_r).as_matrix()
+            drift[:3, 3] = walk_t
+            pose = drift @ pose
+            lines.append(" ".join([row[0], *(f"{v:.12g}" for v in pose.reshape(-1))]))
+        poses.write_text("\n".join(lines) + "\n")
+
 
 DATA = {
-    "exact": SynthConfig(progress=False),
-    "pose": SynthConfig(progress=False, **POSE_NOISE),
-    "mild-masks": SynthConfig(progress=False, mask_morphology_px=2, mask_blur_px=1.0),
-    "pose+mild-masks": SynthConfig(progress=False, mask_morphology_px=2, mask_blur_px=1.0,
-                                   **POSE_NOISE),
+    "exact": (SynthConfig(progress=False), None),
+    "pose": (SynthConfig(progress=False, **POSE_NOISE), None),
+    "mild-masks": (SynthConfig(progress=False, **MILD_MASKS), None),
+    "pose+mild-masks": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), None),
+    "segmenter": (SynthConfig(progress=False, **MILD_MASKS), SegmenterLike()),
+    "segmenter+pose": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), SegmenterLike()),
+    "segmenter+pose+drift": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE),
+                             SegmenterLike(drift_translation=0.01, drift_rotation=0.02)),
 }
-"""The bench sequences (segmenter-like rows join once ``vsrd synth`` has those options)."""
+"""The bench sequences: the default scene (60 frames, 1408x376, seed 0) with (generator)
+pose / mask noise and (bench stand-in) segmenter-like masks and pose drift."""
 
 
 def robust_preset() -> AutolabelConfig:
     """``fast`` with every robust piece on (what ``new`` measures)."""
-    return fast_preset()
+    return dataclasses.replace(fast_preset(), robust=RobustConfig(
+        view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
+        ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
+        confidence="view-consistency",
+    ))
 
 
 CONFIGS = {"old": fast_preset, "new": robust_preset}
@@ -160,10 +237,12 @@ def main() -> None:
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
     for data in args.data:
-        synth = DATA[data]
+        synth, segmenter = DATA[data]
         root = args.work / "data" / data
         if not (root / "data_3d_bboxes" / "train" / f"{synth.sequence_name}.xml").is_file():
             generate_sequence(root, synth)
+            if segmenter is not None:
+                make_segmenter_like(root, synth.sequence_name, segmenter)
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
