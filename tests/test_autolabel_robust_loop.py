@@ -13,14 +13,12 @@ from PIL import Image
 
 import test_autolabel_optimize as scene
 from test_autolabel_optimize import one_thread  # noqa: F401  (autouse fixture)
-from vsrd.autolabel.config import RobustConfig
-from vsrd.autolabel.loop import optimise_target
+from vsrd.autolabel.config import RobustConfig, fast_preset
 from vsrd.autolabel.rays import stack_instance_sdfs
 from vsrd.autolabel.run import label_path, label_sequence, plan_targets, target_record_path
 from vsrd.autolabel.views import load_views
 from vsrd.data.kitti360 import read_kitti360
 from vsrd.data.kitti_labels import read_kitti_labels
-from vsrd.geometry import project_boxes
 
 ROBUST = RobustConfig(missing_mask_unknown=True)
 
@@ -35,44 +33,85 @@ def _config(robust: RobustConfig):
     return dataclasses.replace(scene.scene_config().with_steps(30), robust=robust)
 
 
-def _without_mask(views, view: int, column: int):
-    """The views with instance ``column``'s mask removed from view ``view`` (a missed detection)."""
+def _silhouette_gradient(views, view: int, config, true_mask_views):
+    """Gradient (norm over the box parameters) of the silhouette loss of 256 rays drawn where
+    the car's mask *was* in ``view`` (from ``true_mask_views``), targets from ``views``."""
+    from vsrd.autolabel.components import RENDERERS, mask_start
+    from vsrd.autolabel.loop import build_scene, loss_terms, project_for_masks, step_schedule
+    from vsrd.autolabel.components import static_boxes
+    from vsrd.autolabel.rays import RayBatch, rays_in_frame, soft_mask
+
+    torch.manual_seed(0)
+    fast = dataclasses.replace(config, fast=fast_preset().fast)
+    scene_ = build_scene(mask_start(true_mask_views, fast), config)
+    inside = torch.nonzero(true_mask_views.instance_sdfs[view, 0] < 0)
+    rows = inside[torch.randperm(len(inside), generator=torch.Generator().manual_seed(0))[:256]]
+    pixels = torch.stack([rows[:, 1], rows[:, 0]], dim=-1).float()
+    ray_views = torch.full((len(rows),), view, dtype=torch.long)
+    targets = soft_mask(views.instance_sdfs[ray_views, :, rows[:, 0], rows[:, 1]],
+                        config.rays.soft_mask_temperature)
+    batch = RayBatch(ray_views, pixels, targets)
+    schedule = step_schedule(0, config)
+    origins, directions = rays_in_frame(torch.linalg.inv(views.aligned_to_view), views.intrinsics,
+                                        batch.views, batch.pixels)
+    rendered = RENDERERS["dense"](scene_, origins, directions, schedule, config,
+                                  torch.Generator().manual_seed(0))
+    projected, _ = project_for_masks(static_boxes(scene_, views), views, config)
+    terms = loss_terms(projected, views, torch.arange(1), rendered, batch, schedule, config)
+    terms["silhouette"].backward()
+    return float(torch.cat([p.grad.flatten() for p in scene_.boxes.parameters()]).norm())
+
+
+def _one_car_views(sequence, config):
+    (target,), _ = plan_targets(sequence, config)
+    one = dataclasses.replace(target, instance_ids=target.instance_ids[:1])
+    return load_views(sequence, one, one.view_frames, config.targets)
+
+
+def _without_mask(views, view: int):
+    """The views with the car's mask removed from ``view`` (a missed detection)."""
     visible = views.mask_visible.clone()
-    visible[view, column] = False
+    visible[view, 0] = False
     boxes = views.mask_boxes.clone()
-    boxes[view, column] = 0
+    boxes[view, 0] = 0
     sdfs = views.instance_sdfs.clone()
-    sdfs[view, column] = stack_instance_sdfs([{}], (0,), views.image_size)[0, 0]
+    sdfs[view, 0] = stack_instance_sdfs([{}], (0,), views.image_size)[0, 0]
     return dataclasses.replace(views, mask_visible=visible, mask_boxes=boxes, instance_sdfs=sdfs)
 
 
-def _border_view(views, column: int) -> int:
-    """A source view where the instance's mask touches the image border (so a missing mask
-    there is a plausible miss, not evidence of absence)."""
+def _view_where(views, near_border: bool, margin: float = 20.0) -> int:
     width, height = views.image_size
     for view in range(1, len(views.frames)):
-        x1, y1, x2, y2 = views.mask_boxes[view, column].tolist()
-        if views.mask_visible[view, column] and (x1 < 20 or x2 > width - 21 or y2 > height - 21):
+        x1, y1, x2, y2 = views.mask_boxes[view, 0].tolist()
+        touches = x1 < margin or y1 < margin or x2 > width - 1 - margin or y2 > height - 1 - margin
+        if views.mask_visible[view, 0] and touches == near_border:
             return view
-    pytest.skip("no view with the car near the border in this scene")
+    pytest.skip("no such view in this scene")
 
 
 def test_a_missing_mask_in_one_view_does_not_move_the_box(box_scene):
+    """A car missed in one view near the border: as background (released rule) its rays there
+    pull the box; as unknown they give the box no gradient at all."""
     _, sequence = box_scene
     config = _config(ROBUST)
-    (target,), _ = plan_targets(sequence, config)
-    views = load_views(sequence, target, target.view_frames, config.targets)
-    column = 0
-    view = _border_view(views, column)
-    damaged = _without_mask(views, view, column)
-    full = optimise_target(views, config)
-    robust = optimise_target(damaged, config)
-    plain = optimise_target(damaged, dataclasses.replace(config, robust=RobustConfig()))
-    moved = lambda result: float(np.abs(result.centre - full.centre).max())  # noqa: E731
-    # Same rays, same seed: the unknown silhouette leaves the fit as it was with the mask, up
-    # to the projection term of that one view (< 1 cm); as background it pulls the box.
-    assert moved(robust) < 0.5 * moved(plain)
-    assert moved(robust) < 0.05
+    views = _one_car_views(sequence, config)
+    view = _view_where(views, near_border=True)
+    damaged = _without_mask(views, view)
+    plain = _silhouette_gradient(damaged, view, dataclasses.replace(config, robust=RobustConfig()),
+                                 views)
+    robust = _silhouette_gradient(damaged, view, config, views)
+    assert plain > 1e-3
+    assert robust == 0.0
+
+
+def test_a_missing_mask_where_the_car_would_be_seen_stays_evidence(box_scene):
+    """Well inside the image and unoccluded, a missing mask says the car is not there."""
+    _, sequence = box_scene
+    config = _config(dataclasses.replace(ROBUST, inside_margin_px=5.0))
+    views = _one_car_views(sequence, config)
+    view = _view_where(views, near_border=False, margin=5.0)
+    damaged = _without_mask(views, view)
+    assert _silhouette_gradient(damaged, view, config, views) > 1e-3
 
 
 def test_one_frame_spurious_id_keeps_the_groups_labels(tmp_path):
