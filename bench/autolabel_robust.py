@@ -239,10 +239,12 @@ def main() -> None:
     for data in args.data:
         synth, segmenter = DATA[data]
         root = args.work / "data" / data
-        if not (root / "data_3d_bboxes" / "train" / f"{synth.sequence_name}.xml").is_file():
+        ready = root / "bench-ready"  # written last: a killed generation is redone
+        if not ready.is_file():
             generate_sequence(root, synth)
             if segmenter is not None:
                 make_segmenter_like(root, synth.sequence_name, segmenter)
+            ready.write_text("ok\n")
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only

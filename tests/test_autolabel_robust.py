@@ -168,3 +168,14 @@ def test_view_consistency_confidence_ranks_a_box_seen_in_few_views_lower():
     never = view_consistency_confidence(projected, valid.repeat(1, 3), masks,
                                         torch.zeros(8, 3, dtype=torch.bool))
     assert never.tolist() == [0.0, 0.0, 0.0]
+
+
+def test_paper_preset_keeps_every_robust_piece_off():
+    from vsrd.autolabel.config import paper_preset, quick_preset
+
+    for config in (paper_preset(), quick_preset()):
+        robust = config.robust
+        assert robust == RobustConfig()
+        assert robust.view_weighting == "none" and not robust.missing_mask_unknown
+        assert robust.ground_clearance == 0.0 and not robust.fill_under_body
+        assert robust.min_track_frames == 1 and robust.confidence == "paper"
