@@ -232,7 +232,19 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
+    parser.add_argument("--table", action="store_true",
+                        help="only print one table of every WORK/report-*.json (runs split over "
+                             "processes, one per data set)")
     args = parser.parse_args()
+    if args.table:
+        merged = {"data": {}}
+        for path in sorted(args.work.glob("report-*.json")):
+            part = json.loads(path.read_text())
+            merged.update({k: part[k] for k in ("date", "machine", "targets")})
+            merged["data"].update(part["data"])
+        merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
+        print_table(merged)
+        return
     torch.set_num_threads(args.threads)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
