@@ -212,15 +212,19 @@ def bias_summary(rows: list[dict]) -> dict:
     }
 
 
-def run_config(sequence, config: AutolabelConfig, count: int, out: Path) -> tuple[list, list, float]:
-    """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s)."""
+def run_config(
+    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True
+) -> tuple[list, list, float]:
+    """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s).
+    With ``label`` False, only the targets already finished count (a cut-short run)."""
     targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
     records, started = [], time.perf_counter()
     for target in targets:
         path = target_record_path(out, sequence.name, target.target_frame)
-        if not path.is_file():
+        if not path.is_file() and label:
             label_target(sequence, target, out, config)
-        records.append(json.loads(path.read_text()))
+        if path.is_file():
+            records.append(json.loads(path.read_text()))
     return records, skipped, time.perf_counter() - started
 
 
@@ -232,6 +236,8 @@ def main() -> None:
     parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
+    parser.add_argument("--finished-only", action="store_true",
+                        help="evaluate the targets already labeled; label nothing")
     parser.add_argument("--table", action="store_true",
                         help="only print one table of every WORK/report-*.json (runs split over "
                              "processes, one per data set)")
@@ -263,7 +269,8 @@ def main() -> None:
         runs = {}
         for name in args.configs:
             out = args.work / f"{data}-{name}"
-            runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out))
+            runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
+                                           label=not args.finished_only))
         frames = sorted({f for _, records, _, _ in runs.values()
                          for r in records for f in r["group_frames"]})
         truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
@@ -272,6 +279,7 @@ def main() -> None:
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {
                 "targets": [r["target_frame"] for r in records],
+                "boxes": sum(len(r["boxes"]) for r in records),
                 "frames": len(frames),
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
