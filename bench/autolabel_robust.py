@@ -298,18 +298,20 @@ def main() -> None:
 def print_table(report: dict) -> None:
     cell = lambda pair: "/".join("-" if v is None else f"{v:.1f}" for v in pair)  # noqa: E731
     num = lambda v, f=".2f": "-" if v is None else format(v, f)  # noqa: E731
-    print(f"\n{report['machine']}, {report['date']}, {report['targets']} targets per row\n")
-    print("| data | config | static BEV@0.5 E/H | static 3D@0.5 E/H | median BEV IoU static / "
-          "moving | Spearman | skipped groups | near yaw > 30 deg | median length error |")
-    print("|---|---|---|---|---|---|---|---|---|")
+    print(f"\n{report['machine']}, {report['date']}, up to {report['targets']} targets per row\n")
+    print("| data | config | targets (boxes) | frames | static BEV@0.5 E/H | static 3D@0.5 E/H | "
+          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | "
+          "near (< 10 m) yaw > 30 deg | median length error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for data, entry in report["data"].items():
         for name, r in entry.items():
             bias = r["bias"]
-            print(f"| {data} | {name} | {cell(r['static_ap']['bev'])} | {cell(r['static_ap']['3d'])} | "
+            print(f"| {data} | {name} | {len(r['targets'])} ({r.get('boxes', '-')}) | {r['frames']} | "
+                  f"{cell(r['static_ap']['bev'])} | {cell(r['static_ap']['3d'])} | "
                   f"{num(r['median_bev_iou_static'])} / {num(r['median_bev_iou_moving'])} | "
-                  f"{num(r['spearman'])} | {r['skipped_groups']} | "
-                  f"{num(bias['near_yaw_over_30'], '.0%')} ({bias['near_boxes']}) | "
-                  f"{num(bias['median_length_error'])} m |")
+                  f"{num(r['spearman'])} | {r['skipped_groups']} / {len(r['dropped_ids'])} | "
+                  f"{num(bias['near_yaw_over_30'], '.0%')} of {bias['near_boxes']} | "
+                  f"{num(bias['median_length_error'], '+.2f')} m |")
 
 
 if __name__ == "__main__":
