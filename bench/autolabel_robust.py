@@ -271,11 +271,16 @@ def main() -> None:
             out = args.work / f"{data}-{name}"
             runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
                                            label=not args.finished_only))
-        frames = sorted({f for _, records, _, _ in runs.values()
-                         for r in records for f in r["group_frames"]})
+        covered = [{f for r in records for f in r["group_frames"]} for _, records, _, _ in runs.values()]
+        # A cut-short run compares the configurations on the frames both have labeled.
+        frames = sorted(set.intersection(*covered) if args.finished_only else set.union(*covered))
+        if not frames:
+            print(f"{data}: no frame labeled by every configuration yet", flush=True)
+            continue
         truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
         entry = {}
         for name, (out, records, skipped, seconds) in runs.items():
+            records = [r for r in records if set(r["group_frames"]) <= set(frames)]
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {
                 "targets": [r["target_frame"] for r in records],
