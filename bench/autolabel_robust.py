@@ -32,7 +32,14 @@ import numpy as np
 import torch
 
 from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset
-from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
+from vsrd.autolabel.run import (
+    label_path,
+    label_target,
+    plan_targets,
+    select_targets,
+    target_record_path,
+)
+from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
@@ -213,11 +220,17 @@ def bias_summary(rows: list[dict]) -> dict:
 
 
 def run_config(
-    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True
+    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None
 ) -> tuple[list, list, float]:
     """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s).
-    With ``label`` False, only the targets already finished count (a cut-short run)."""
-    targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
+    With ``label`` False, only the targets already finished count (a cut-short run), and the
+    plan comes from the visible ids computed once (``ids``)."""
+    if label:
+        targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
+    else:
+        planned, skipped = find_targets(ids, config.targets, sequence.name,
+                                        min_track_frames=config.robust.min_track_frames)
+        targets = select_targets(planned, (0, 1), count, spread=True)
     records, started = [], time.perf_counter()
     for target in targets:
         path = target_record_path(out, sequence.name, target.target_frame)
@@ -267,10 +280,11 @@ def main() -> None:
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
         runs = {}
+        ids = visible_ids_by_frame(sequence, fast_preset().targets) if args.finished_only else None
         for name in args.configs:
             out = args.work / f"{data}-{name}"
             runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
-                                           label=not args.finished_only))
+                                           label=not args.finished_only, ids=ids))
         covered = [{f for r in records for f in r["group_frames"]} for _, records, _, _ in runs.values()]
         # A cut-short run compares the configurations on the frames both have labeled.
         frames = sorted(set.intersection(*covered) if args.finished_only else set.union(*covered))
