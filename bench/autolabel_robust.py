@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset
+from vsrd.autolabel.config import AutolabelConfig, fast_preset, robust_preset
 from vsrd.autolabel.run import (
     label_path,
     label_target,
@@ -132,17 +132,8 @@ DATA = {
 pose / mask noise and (bench stand-in) segmenter-like masks and pose drift."""
 
 
-def robust_preset() -> AutolabelConfig:
-    """``fast`` with every robust piece on (what ``new`` measures)."""
-    return dataclasses.replace(fast_preset(), robust=RobustConfig(
-        view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
-        ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
-        confidence="view-consistency",
-    ))
-
-
 CONFIGS = {"old": fast_preset, "new": robust_preset}
-"""Configurations compared side by side."""
+"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece)."""
 
 
 def frame_truth(sequence, ground_truth, true_poses, frames):

@@ -1,7 +1,7 @@
 """Configuration of multi-view 3D auto-labeling: frozen dataclasses and the named presets.
 
 Every tunable constant of the labeling pipeline lives here; modules receive these objects (or
-plain values taken from them) as explicit arguments. Three presets of the one loop
+plain values taken from them) as explicit arguments. Four presets of the one loop
 (:func:`vsrd.autolabel.loop.optimise_target`; its parts are picked by
 :func:`vsrd.autolabel.components.components_for`):
 
@@ -13,6 +13,9 @@ plain values taken from them) as explicit arguments. Three presets of the one lo
     The released code's values (DESIGN.md, "Auto-labeling: the faithful preset"), unchanged.
 ``quick``
     A tiny configuration for tests and smoke runs: few steps, few samples, small networks.
+``robust``
+    ``fast`` with the pieces for segmenter masks and odometry poses on (``RobustConfig``,
+    :mod:`vsrd.autolabel.robust`; measured in ``bench/autolabel_robust.md``).
 
 Conventions translated from the released code (whose box length runs along local z): our box
 local axes are (x, y, z) = (length, height, width) with heading +x (see :mod:`vsrd.conventions`),
@@ -362,7 +365,22 @@ def fast_preset() -> AutolabelConfig:
     )
 
 
-PRESETS = {"fast": fast_preset, "paper": paper_preset, "quick": quick_preset}
+def robust_preset() -> AutolabelConfig:
+    """``fast`` with every robust piece on, for segmenter masks and odometry poses
+    (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
+    unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
+    than 3 frames dropped from the group keys, view-consistency confidence. Not the default:
+    the full-loop bench could run only one target per data set on the shared CPU."""
+    fast = fast_preset()
+    return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
+        view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
+        ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
+        confidence="view-consistency",
+    ))
+
+
+PRESETS = {"fast": fast_preset, "paper": paper_preset, "quick": quick_preset,
+           "robust": robust_preset}
 """Named presets, by the name the CLI accepts."""
 
 

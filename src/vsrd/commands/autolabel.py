@@ -61,8 +61,8 @@ class Autolabel:
     """Output folder: OUT/labels/SEQUENCE/<frame>.txt, OUT/targets/SEQUENCE/<frame>.json, OUT/config.json."""
     sequence: str | None = None
     """KITTI-360 sequence name, e.g. 2013_05_28_drive_0000_sync (not needed for a plain folder)."""
-    preset: Literal["fast", "paper", "quick"] = "fast"
-    """Configuration preset: fast (default; seconds per target), paper (the released code's values; hours per target on a CPU) or quick (tiny, for smoke runs)."""
+    preset: Literal["fast", "paper", "quick", "robust"] = "fast"
+    """Configuration preset: fast (default; seconds per target), paper (the released code's values; hours per target on a CPU), quick (tiny, for smoke runs) or robust (fast + the pieces for segmenter masks and odometry poses)."""
     frames: str | None = None
     """Only use frames a <= index < b, written a:b (either side may be empty)."""
     device: Literal["cpu", "cuda"] = "cpu"
