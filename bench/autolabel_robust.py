@@ -100,7 +100,7 @@ def make_segmenter_like(root: Path, sequence_name: str, noise: SegmenterLike) ->
             centre = (int(rng.integers(100, width - 100)), int(rng.integers(150, height - 40)))
             blob = np.zeros((height, width), np.uint8)
             cv2.ellipse(blob, centre, (30, 18), 0, 0, 360, 1, -1)
-            out[(blob > 0) & (out == 0)] = 26 * 1000 + 900 + index % 90
+            out[(blob > 0) & (values // 1000 != 26)] = 26 * 1000 + 900 + index % 90
         cv2.imwrite(str(path), out)
     if noise.drift_translation > 0 or noise.drift_rotation > 0:
         poses = root / "data_poses" / sequence_name / "cam0_to_world.txt"
