@@ -1,7 +1,7 @@
 """Configuration of multi-view 3D auto-labeling: frozen dataclasses and the named presets.
 
 Every tunable constant of the labeling pipeline lives here; modules receive these objects (or
-plain values taken from them) as explicit arguments. Three presets of the one loop
+plain values taken from them) as explicit arguments. Four presets of the one loop
 (:func:`vsrd.autolabel.loop.optimise_target`; its parts are picked by
 :func:`vsrd.autolabel.components.components_for`):
 
@@ -13,6 +13,9 @@ plain values taken from them) as explicit arguments. Three presets of the one lo
     The released code's values (DESIGN.md, "Auto-labeling: the faithful preset"), unchanged.
 ``quick``
     A tiny configuration for tests and smoke runs: few steps, few samples, small networks.
+``robust``
+    ``fast`` with the pieces for segmenter masks and odometry poses on (``RobustConfig``,
+    :mod:`vsrd.autolabel.robust`; measured in ``bench/autolabel_robust.md``).
 
 Conventions translated from the released code (whose box length runs along local z): our box
 local axes are (x, y, z) = (length, height, width) with heading +x (see :mod:`vsrd.conventions`),
@@ -251,6 +254,50 @@ class FastConfig:
 
 
 @dataclass(frozen=True)
+class RobustConfig:
+    """Robust fitting of boxes to imperfect masks and poses (:mod:`vsrd.autolabel.robust`).
+    ``RobustConfig()`` turns nothing on (the released code's behaviour)."""
+
+    view_weighting: Literal["none", "cauchy", "geman-mcclure", "trimmed"] = "none"
+    """Projection loss over views: plain mean ("none"), or an M-estimator whose weights fall as a
+    view's residual exceeds ``scale_factor`` x the instance's median residual over its views."""
+    scale_factor: float = 2.0
+    """Robust scale = max(``min_scale``, this x the instance's median per-view residual)."""
+    min_scale: float = 2.0
+    """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
+    trim_fraction: float = 0.25
+    """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    missing_mask_unknown: bool = False
+    """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
+    unless :func:`silhouette_known` says it would have been seen."""
+    inside_margin_px: float = 20.0
+    """A box counts as well inside a view if its projection keeps this far from the borders."""
+    occlusion_overlap: float = 0.1
+    """...and no other instance's mask box covers more than this share of it."""
+    min_box_side_px: float = 16.0
+    """...and its projection is at least this large (the visibility threshold)."""
+    ground_clearance: float = 0.0
+    """Height (m) of the car body above the box bottom for the projection loss
+    (:func:`clearance_projected_boxes`); 0 = the box's own 2D box (released code)."""
+    wheel_inset_length: float = 0.18
+    """Wheel contacts sit this fraction of the length in from the box's ends."""
+    wheel_inset_width: float = 0.1
+    """Wheel contacts sit this many metres in from the box's sides."""
+    fill_under_body: bool = False
+    """Silhouette targets with the gap between the wheels filled (:func:`fill_under_body`)."""
+    silhouette_view_weights: bool = False
+    """Weigh each ray's silhouette BCE for instance ``n`` by the robust weight of its view's
+    projection residual for ``n`` (a mask that disagrees with the other views pulls less)."""
+    min_track_frames: int = 1
+    """Ids visible in fewer frames are dropped from the group keys
+    (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
+    confidence: Literal["paper", "view-consistency"] = "paper"
+    """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
+    over the optimisation and group views x sqrt(share of views with a mask)
+    (:mod:`vsrd.autolabel.view_confidence`)."""
+
+
+@dataclass(frozen=True)
 class AutolabelConfig:
     """Everything that determines a labeling run."""
 
@@ -269,6 +316,8 @@ class AutolabelConfig:
     motion: MotionConfig | None = None
     """None: static world (the paper); else moving cars get a CTRV motion model
     (:mod:`vsrd.autolabel.motion`), decided per box from the masks."""
+    robust: RobustConfig = field(default_factory=RobustConfig)
+    """Robust fitting to imperfect masks and poses (all off by default: the released code)."""
 
     def to_dict(self) -> dict[str, Any]:
         """The resolved configuration as plain JSON-able values."""
@@ -324,7 +373,22 @@ def fast_preset() -> AutolabelConfig:
     )
 
 
-PRESETS = {"fast": fast_preset, "paper": paper_preset, "quick": quick_preset}
+def robust_preset() -> AutolabelConfig:
+    """``fast`` with every robust piece on, for segmenter masks and odometry poses
+    (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
+    unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
+    than 3 frames dropped from the group keys, view-consistency confidence. Not the default:
+    the full-loop bench could run only one target per data set on the shared CPU."""
+    fast = fast_preset()
+    return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
+        view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
+        ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
+        confidence="view-consistency",
+    ))
+
+
+PRESETS = {"fast": fast_preset, "paper": paper_preset, "quick": quick_preset,
+           "robust": robust_preset}
 """Named presets, by the name the CLI accepts."""
 
 

@@ -17,7 +17,8 @@ AutolabelPreset = tyro.extras.subcommand_type_from_defaults(
     {name: make() for name, make in PRESETS.items()}, prefix_names=False,
     descriptions={"fast": "the default: seconds per target",
                   "paper": "the released code's values (hours per target on a CPU)",
-                  "quick": "tiny, for smoke runs"},
+                  "quick": "tiny, for smoke runs",
+                  "robust": "fast + the pieces for segmenter masks and odometry poses"},
 )
 """An :class:`~vsrd.autolabel.config.AutolabelConfig` on the command line: a preset chosen by a
 subcommand (``fast``, the default; ``paper``; ``quick``) whose every field can be overridden,

@@ -32,6 +32,10 @@ class Evaluate:
     objects: Literal["all", "static", "moving"] = "all"
     """Evaluate only static or only moving GT (flags from moving.json beside the GT files); the
     other kind is ignored (matched predictions are neither true nor false positives)."""
+    calibration: bool = False
+    """Also report whether the confidence ranks label quality: Spearman's rank correlation of
+    each prediction's score with its BEV IoU (Hungarian-paired GT per frame, 0 if unpaired) and
+    the mean IoU per score bin (JSON key ``calibration``; ``vsrd.calibration``)."""
     config: EvaluationConfig = field(default_factory=EvaluationConfig)
     """The protocol (class, overlaps, difficulties, recall sets, recall thresholds; default the
     KITTI devkit's), e.g. `--config.recall-sets AP40` for R40 only,
@@ -51,6 +55,11 @@ class Evaluate:
             config=config,
         )
         print(format_table(results))
+        if self.calibration:
+            from vsrd.calibration import calibrate_directories, format_calibration
+
+            results["calibration"] = calibrate_directories(self.gt, self.pred)
+            print(format_calibration(results["calibration"]))
         if self.json is not None:
             write_text_atomic(self.json, json.dumps(results, indent=2) + "\n")
             print(f"wrote {self.json}")

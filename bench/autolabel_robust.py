@@ -1,0 +1,328 @@
+"""Labels on imperfect masks and poses: the ``fast`` preset against ``fast`` + the robust pieces.
+
+Usage (resumable: finished targets are skipped on rerun)::
+
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust [--data exact pose ...] \
+        [--targets 6] [--configs old new] [--threads 1]
+
+Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see ``DATA``):
+
+1. generate the sequence unless it exists;
+2. label ``--targets`` targets spread evenly over the sequence with each configuration
+   (``CONFIGS``; each plans its own targets, so a configuration whose grouping loses frames
+   loses their labels);
+3. evaluate both on the union of both runs' group frames (ground truth by
+   ``frame_ground_truth`` with the true poses, read only here): AP40 at 0.5 of static cars,
+   BEV and 3D, Easy / Hard; median BEV IoU of the static and of the moving cars' labels
+   (predictions paired with GT by :func:`vsrd.calibration.match_labels`); Spearman of confidence
+   vs BEV IoU over all labels; groups skipped for lack of sources; per-box errors at the target
+   frame (yaw, length, by depth and border cut) for the bias analysis.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from vsrd.autolabel.config import AutolabelConfig, fast_preset, robust_preset
+from vsrd.autolabel.run import (
+    label_path,
+    label_target,
+    plan_targets,
+    select_targets,
+    target_record_path,
+)
+from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
+from vsrd.calibration import calibration_summary, match_labels
+from vsrd.data.export_gt import frame_ground_truth, read_true_poses
+from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti_labels import read_kitti_labels
+from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.evaluation import evaluate_frames
+
+POSE_NOISE = dict(pose_noise_translation=0.05, pose_noise_rotation=0.2)
+"""5 cm / 0.2 degrees per frame (the issue's noise level)."""
+MILD_MASKS = dict(mask_morphology_px=2, mask_blur_px=1.0)
+"""+-2 px morphology, 1 px blur (the issue's mild mask noise)."""
+
+
+@dataclass(frozen=True)
+class SegmenterLike:
+    """Bench-local stand-in for segmenter-like masks and drifting poses, applied to a written
+    sequence (until ``vsrd synth`` has its own options, issue 12's data side): each car mask
+    through a low-resolution mask head (area-downsampled by ``head_factor``, upsampled
+    bilinearly, thresholded at 0.5), missed with probability
+    ``miss_scale * exp(-area / miss_area)`` (small cars more often), ``blobs`` one-frame false
+    positive blobs with fresh ids, and a random-walk drift of the recorded poses
+    (``drift_translation`` m and ``drift_rotation`` degrees per frame and axis) on top of the
+    generator's per-frame noise. Labeling reads the result like any sequence."""
+
+    head_factor: int = 4
+    miss_scale: float = 0.5
+    miss_area: float = 1500.0
+    blobs: int = 3
+    drift_translation: float = 0.0
+    drift_rotation: float = 0.0
+    seed: int = 1
+
+
+def make_segmenter_like(root: Path, sequence_name: str, noise: SegmenterLike) -> None:
+    """Rewrite the instance maps (and, with drift, ``cam0_to_world.txt``) of a written sequence."""
+    import cv2
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(noise.seed)
+    folder = root / "data_2d_semantics" / "train" / sequence_name / "image_00" / "instance"
+    files = sorted(folder.glob("*.png"))
+    blob_frames = set(rng.choice(len(files), size=min(noise.blobs, len(files)), replace=False).tolist())
+    for index, path in enumerate(files):
+        values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        height, width = values.shape
+        out = np.where(values // 1000 == 26, 0, values).astype(values.dtype)
+        for value in np.unique(values):
+            if value // 1000 != 26 or value % 1000 == 0:
+                continue
+            mask = values == value
+            if rng.random() < noise.miss_scale * np.exp(-mask.sum() / noise.miss_area):
+                continue
+            small = cv2.resize(mask.astype(np.float32), (width // noise.head_factor,
+                               height // noise.head_factor), interpolation=cv2.INTER_AREA)
+            head = cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
+            out[head & (out == 0)] = value
+        if index in blob_frames:
+            centre = (int(rng.integers(100, width - 100)), int(rng.integers(150, height - 40)))
+            blob = np.zeros((height, width), np.uint8)
+            cv2.ellipse(blob, centre, (30, 18), 0, 0, 360, 1, -1)
+            out[(blob > 0) & (values // 1000 != 26)] = 26 * 1000 + 900 + index % 90
+        cv2.imwrite(str(path), out)
+    if noise.drift_translation > 0 or noise.drift_rotation > 0:
+        poses = root / "data_poses" / sequence_name / "cam0_to_world.txt"
+        rows = [line.split() for line in poses.read_text().splitlines() if line.strip()]
+        walk_t, walk_r, lines = np.zeros(3), np.zeros(3), []
+        for row in rows:
+            walk_t = walk_t + rng.normal(0, noise.drift_translation, 3)
+            walk_r = walk_r + rng.normal(0, np.radians(noise.drift_rotation), 3)
+            pose = np.array(row[1:], dtype=float).reshape(4, 4)
+            drift = np.eye(4)
+            drift[:3, :3] = Rotation.from_rotvec(walk_r).as_matrix()
+            drift[:3, 3] = walk_t
+            pose = drift @ pose
+            lines.append(" ".join([row[0], *(f"{v:.12g}" for v in pose.reshape(-1))]))
+        poses.write_text("\n".join(lines) + "\n")
+
+
+DATA = {
+    "exact": (SynthConfig(progress=False), None),
+    "pose": (SynthConfig(progress=False, **POSE_NOISE), None),
+    "mild-masks": (SynthConfig(progress=False, **MILD_MASKS), None),
+    "pose+mild-masks": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), None),
+    "segmenter": (SynthConfig(progress=False, **MILD_MASKS), SegmenterLike()),
+    "segmenter+pose": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), SegmenterLike()),
+    "segmenter+pose+drift": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE),
+                             SegmenterLike(drift_translation=0.01, drift_rotation=0.02)),
+}
+"""The bench sequences: the default scene (60 frames, 1408x376, seed 0) with (generator)
+pose / mask noise and (bench stand-in) segmenter-like masks and pose drift."""
+
+
+CONFIGS = {"old": fast_preset, "new": robust_preset}
+"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece)."""
+
+
+def frame_truth(sequence, ground_truth, true_poses, frames):
+    truth, moving = [], []
+    for frame in frames:
+        labels, flags, _ = frame_ground_truth(sequence, ground_truth, frame, true_poses.get(frame))
+        truth.append(labels)
+        moving.append(flags)
+    return truth, moving
+
+
+def evaluate(truth, moving, out: Path, sequence_name: str, frames: list[int]) -> dict:
+    """AP40 at 0.5 (static cars; BEV and 3D, Easy and Hard) and the calibration summary."""
+    predictions = []
+    for frame in frames:
+        path = label_path(out, sequence_name, frame)
+        predictions.append(read_kitti_labels(path) if path.is_file() else [])
+    ap = evaluate_frames(truth, predictions, gt_moving=moving, objects="static").ap["AP40"]
+    summary = calibration_summary(match_labels(truth, predictions, moving))
+    summary.pop("table")
+    return {
+        "static_ap": {metric: (ap[metric]["0.5"]["easy"], ap[metric]["0.5"]["hard"])
+                      for metric in ("bev", "3d")},
+        **summary,
+    }
+
+
+def box_errors(records: list[dict], ground_truth, true_poses, image_width: int) -> list[dict]:
+    """Per labeled box at its target frame: errors against the GT box of the same instance
+    (camera frame of the image; yaw error folded to [0, 90] degrees since a box is symmetric
+    under a half turn), depth, and whether the projected GT box is cut by the image border."""
+    rows = []
+    for record in records:
+        frame = record["target_frame"]
+        truth = {box.instance_id: box for box in ground_truth.in_camera(frame, true_poses[frame])}
+        for box in record["boxes"]:
+            gt = truth.get(box["instance_id"])
+            if gt is None:
+                continue
+            turn = abs((box["yaw_camera"] - gt.yaw + np.pi / 2) % np.pi - np.pi / 2)
+            rows.append({
+                "frame": frame, "instance_id": box["instance_id"], "moving": bool(gt.moving),
+                "depth": float(gt.centre[2]),
+                "yaw_error_deg": float(np.degrees(turn)),
+                "length_error": float(box["size_lhw"][0] - gt.size_lhw[0]),
+                "height_error": float(box["size_lhw"][1] - gt.size_lhw[1]),
+                "width_error": float(box["size_lhw"][2] - gt.size_lhw[2]),
+                "depth_error": float(box["centre_camera"][2] - gt.centre[2]),
+                "lateral_error": float(box["centre_camera"][0] - gt.centre[0]),
+                "confidence": box["confidence"],
+            })
+    return rows
+
+
+def bias_summary(rows: list[dict]) -> dict:
+    """Static boxes: median length error per depth band and the share of near (< 10 m) boxes
+    with a yaw error above 30 degrees."""
+    static = [r for r in rows if not r["moving"]]
+    near = [r for r in static if r["depth"] < 10]
+    bands = {"<10": (0, 10), "10-20": (10, 20), "20-40": (20, 40), ">=40": (40, 1e9)}
+    by_band = {}
+    for name, (lo, hi) in bands.items():
+        inside = [r["length_error"] for r in static if lo <= r["depth"] < hi]
+        by_band[name] = (float(np.median(inside)), len(inside)) if inside else (None, 0)
+    return {
+        "static_boxes": len(static),
+        "near_yaw_over_30": (sum(r["yaw_error_deg"] > 30 for r in near) / len(near)) if near else None,
+        "near_boxes": len(near),
+        "yaw_over_30": (sum(r["yaw_error_deg"] > 30 for r in static) / len(static)) if static else None,
+        "median_length_error": float(np.median([r["length_error"] for r in static])) if static else None,
+        "median_width_error": float(np.median([r["width_error"] for r in static])) if static else None,
+        "median_height_error": float(np.median([r["height_error"] for r in static])) if static else None,
+        "median_length_error_by_depth": by_band,
+    }
+
+
+def run_config(
+    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None
+) -> tuple[list, list, float]:
+    """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s).
+    With ``label`` False, only the targets already finished count (a cut-short run), and the
+    plan comes from the visible ids computed once (``ids``)."""
+    if label:
+        targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
+    else:
+        planned, skipped = find_targets(ids, config.targets, sequence.name,
+                                        min_track_frames=config.robust.min_track_frames)
+        targets = select_targets(planned, (0, 1), count, spread=True)
+    records, started = [], time.perf_counter()
+    for target in targets:
+        path = target_record_path(out, sequence.name, target.target_frame)
+        if not path.is_file() and label:
+            label_target(sequence, target, out, config)
+        if path.is_file():
+            records.append(json.loads(path.read_text()))
+    return records, skipped, time.perf_counter() - started
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-robust"))
+    parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
+    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
+    parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
+    parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
+    parser.add_argument("--finished-only", action="store_true",
+                        help="evaluate the targets already labeled; label nothing")
+    parser.add_argument("--table", action="store_true",
+                        help="only print one table of every WORK/report-*.json (runs split over "
+                             "processes, one per data set)")
+    args = parser.parse_args()
+    if args.table:
+        merged = {"data": {}}
+        for path in sorted(args.work.glob("report-*.json")):
+            part = json.loads(path.read_text())
+            merged.update({k: part[k] for k in ("date", "machine", "targets")})
+            merged["data"].update(part["data"])
+        merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
+        print_table(merged)
+        return
+    torch.set_num_threads(args.threads)
+    report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
+              "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
+    for data in args.data:
+        synth, segmenter = DATA[data]
+        root = args.work / "data" / data
+        ready = root / "bench-ready"  # written last: a killed generation is redone
+        if not ready.is_file():
+            generate_sequence(root, synth)
+            if segmenter is not None:
+                make_segmenter_like(root, synth.sequence_name, segmenter)
+            ready.write_text("ok\n")
+        sequence = read_kitti360(root, synth.sequence_name)
+        ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
+        true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
+        runs = {}
+        ids = visible_ids_by_frame(sequence, fast_preset().targets) if args.finished_only else None
+        for name in args.configs:
+            out = args.work / f"{data}-{name}"
+            runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
+                                           label=not args.finished_only, ids=ids))
+        covered = [{f for r in records for f in r["group_frames"]} for _, records, _, _ in runs.values()]
+        # A cut-short run compares the configurations on the frames both have labeled.
+        frames = sorted(set.intersection(*covered) if args.finished_only else set.union(*covered))
+        if not frames:
+            print(f"{data}: no frame labeled by every configuration yet", flush=True)
+            continue
+        truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
+        entry = {}
+        for name, (out, records, skipped, seconds) in runs.items():
+            records = [r for r in records if set(r["group_frames"]) <= set(frames)]
+            errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
+            entry[name] = {
+                "targets": [r["target_frame"] for r in records],
+                "boxes": sum(len(r["boxes"]) for r in records),
+                "frames": len(frames),
+                "skipped_groups": len(skipped),
+                "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
+                "seconds": seconds,
+                **evaluate(truth, moving, out, sequence.name, frames),
+                "bias": bias_summary(errors),
+            }
+            (out / "box_errors.json").write_text(json.dumps(errors, indent=1))
+        report["data"][data] = entry
+        print(json.dumps({data: entry}, indent=1), flush=True)
+    path = args.report or args.work / f"report-{'-'.join(args.data)}.json"
+    path.write_text(json.dumps(report, indent=1))
+    print_table(report)
+
+
+def print_table(report: dict) -> None:
+    cell = lambda pair: "/".join("-" if v is None else f"{v:.1f}" for v in pair)  # noqa: E731
+    num = lambda v, f=".2f": "-" if v is None else format(v, f)  # noqa: E731
+    print(f"\n{report['machine']}, {report['date']}, up to {report['targets']} targets per row\n")
+    print("| data | config | targets (boxes) | frames | static BEV@0.5 E/H | static 3D@0.5 E/H | "
+          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | "
+          "near (< 10 m) yaw > 30 deg | median length error |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for data, entry in report["data"].items():
+        for name, r in entry.items():
+            bias = r["bias"]
+            print(f"| {data} | {name} | {len(r['targets'])} ({r.get('boxes', '-')}) | {r['frames']} | "
+                  f"{cell(r['static_ap']['bev'])} | {cell(r['static_ap']['3d'])} | "
+                  f"{num(r['median_bev_iou_static'])} / {num(r['median_bev_iou_moving'])} | "
+                  f"{num(r['spearman'])} | {r['skipped_groups']} / {len(r['dropped_ids'])} | "
+                  f"{num(bias['near_yaw_over_30'], '.0%')} of {bias['near_boxes']} | "
+                  f"{num(bias['median_length_error'], '+.2f')} m |")
+
+
+if __name__ == "__main__":
+    main()
