@@ -117,6 +117,31 @@ def boxes_from_mask_boxes(
     return torch.stack([centre_x, centre_y, centre_z], dim=-1), size.clone(), yaw
 
 
+def fit_hypotheses(
+    per_box_loss: Callable[[], Float[Tensor, " K"]],
+    optimizer: torch.optim.Optimizer,
+    steps: int,
+    hypotheses: int,
+    num_boxes: int,
+) -> tuple[Float[Tensor, " N"], Tensor]:
+    """Minimise the sum of per-box losses of ``hypotheses`` stacked copies of ``num_boxes`` boxes
+    (``K = hypotheses * num_boxes``, hypothesis-major) for ``steps`` optimiser steps, then pick
+    each box's best hypothesis.
+
+    Returns:
+        the best hypothesis's final loss per box (N,), and its flat index into the K stacked
+        boxes per box (N,) (the first of equal losses).
+    """
+    for _ in range(steps):
+        loss = per_box_loss()
+        optimizer.zero_grad(set_to_none=True)
+        loss.sum().backward()
+        optimizer.step()
+    with torch.no_grad():
+        best_loss, best = per_box_loss().reshape(hypotheses, num_boxes).min(dim=0)
+        return best_loss, best * num_boxes + torch.arange(num_boxes, device=best.device)
+
+
 def refine_by_projection(
     centre: Float[Tensor, "N 3"],
     size: Float[Tensor, "N 3"],
@@ -170,14 +195,7 @@ def refine_by_projection(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
         )
 
-    for _ in range(config.search_steps):
-        loss = per_box_loss()
-        optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        optimizer.step()
+    _, index = fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses, num_boxes)
     with torch.no_grad():
-        final = per_box_loss().reshape(hypotheses, num_boxes)
-        best = final.argmin(dim=0)
         box_centre, box_size, box_yaw = boxes.decode()
-        index = best * num_boxes + torch.arange(num_boxes, device=best.device)
         return box_centre[index], box_size[index], box_yaw[index]

@@ -18,7 +18,11 @@ from torch import Tensor
 
 from vsrd.autolabel.config import InitialisationConfig, MotionConfig
 from vsrd.autolabel.fields import BoxParameters
-from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.initialisation import (
+    boxes_from_mask_boxes,
+    fit_hypotheses,
+    refine_by_projection,
+)
 from vsrd.autolabel.losses import projection_loss_per_instance
 from vsrd.autolabel.motion import (
     MotionParameters,
@@ -136,15 +140,9 @@ def fit_moving_hypothesis(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
         )
 
-    for _ in range(config.search_steps):
-        loss = per_box_loss()
-        optimizer.zero_grad(set_to_none=True)
-        loss.sum().backward()
-        optimizer.step()
+    best_loss, index = fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses,
+                                      num_boxes)
     with torch.no_grad():
-        final = per_box_loss().reshape(hypotheses, num_boxes)
-        best_loss, best = final.min(dim=0)
-        index = best * num_boxes + torch.arange(num_boxes, device=best.device)
         box_centre, box_size, box_yaw, speed, yaw_rate, *_ = decoded()
         grounded = on_ground(box_centre, box_size, moving, config.camera_height)
         return (grounded[index], box_size[index], box_yaw[index], speed[index],
