@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, MotionConfig, fast_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
@@ -143,7 +144,7 @@ def main() -> None:
     for data in args.data:
         synth = DATA[data]
         root = args.work / data
-        if not (root / "data_3d_bboxes" / "train" / f"{synth.sequence_name}.xml").is_file():
+        if not boxes_xml_path(root, synth.sequence_name).is_file():
             generate_sequence(root, synth)
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only

@@ -30,6 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, paper_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
@@ -89,7 +90,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     root = args.work / "synth"
     synth = SynthConfig(progress=False)
-    if not (root / "data_3d_bboxes" / "train" / f"{synth.sequence_name}.xml").is_file():
+    if not boxes_xml_path(root, synth.sequence_name).is_file():
         generate_sequence(root, synth)
     sequence = read_kitti360(root, synth.sequence_name)
     ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only

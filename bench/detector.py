@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.export_gt import export_ground_truth
 from vsrd.data.kitti360 import read_kitti360, sequence_name
 from vsrd.data.synthetic import SynthConfig, generate_sequence
@@ -105,7 +106,7 @@ def make_sequences(root: Path, seeds: list[int], frames: int, varied: bool) -> l
     names = []
     for index, seed in enumerate(seeds):
         name = sequence_name(seed)
-        if not (root / "data_3d_bboxes" / "train" / f"{name}.xml").is_file():
+        if not boxes_xml_path(root, name).is_file():
             cars = {"parked_cars": PARKED[index % 6], "moving_cars": MOVING[index % 6]} if varied else {}
             generate_sequence(root, SynthConfig(seed=seed, sequence_number=seed, frames=frames,
                                                 half_resolution=True, progress=False, **cars))
