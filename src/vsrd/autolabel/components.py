@@ -224,7 +224,7 @@ def render_dense(
         use_residual=schedule.residual_on, eikonal=schedule.residual_on,
         cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
         residual_margin=render.residual_margin, perturb=render.perturb, generator=generator,
-        poses=poses,
+        poses=poses, residual_cutoff=render.residual_softmin_cutoff,
     )
 
 
@@ -253,6 +253,7 @@ def render_in_boxes(
         cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
         residual_margin=residual_margin, reachable_only=fast.reachable_only,
         perturb=render.perturb, generator=generator, poses=poses,
+        residual_cutoff=render.residual_softmin_cutoff,
     )
 
 

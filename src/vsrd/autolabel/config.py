@@ -151,6 +151,11 @@ class RenderConfig:
     residual_margin: float | None = None
     """Evaluate the residual field only where the cuboid SDF is below this (metres), 0 farther
     out (a speed approximation); None = everywhere (paper)."""
+    residual_softmin_cutoff: float | None = None
+    """k: evaluate an instance's residual at a sample only where its cuboid SDF is below the
+    nearest cuboid's + 1 m + k x temperature, 0 farther out: there its soft-union weight is below
+    e^-k of the nearest instance's (a speed approximation, about 4e-8 m of scene SDF at k = 20;
+    ``SilhouetteScene.residual_reach``). None = everywhere (paper)."""
 
 
 @dataclass(frozen=True)

@@ -183,6 +183,9 @@ class ResidualDistanceField(nn.Module):
     Parameters for the optimiser: ``embeddings`` (N x embedding_dim) and ``hypernetwork``.
     """
 
+    upper_bound = 1.0
+    """Every residual is below this (metres): the output is a sigmoid."""
+
     def __init__(
         self,
         num_instances: int,

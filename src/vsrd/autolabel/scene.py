@@ -104,6 +104,7 @@ class SilhouetteScene(nn.Module):
         use_residual: bool,
         residual_margin: float | None = None,
         poses: RayBoxPoses | None = None,
+        residual_reach: float | None = None,
     ) -> Float[Tensor, "*b N"]:
         """Signed distance (metres) of every point to every instance; target aligned frame.
 
@@ -111,6 +112,10 @@ class SilhouetteScene(nn.Module):
         SDF is below it and taken as 0 farther out (an approximation: there ``f >= margin``, so
         the NeuS alpha is near 0 anyway). None = exact everywhere. ``poses``: per-ray box poses
         (moving boxes); then ``points`` is ``(R, S, 3)``, ray ``r``'s points against its poses.
+        ``residual_reach`` (metres): if given, instance ``n``'s residual is evaluated at a point
+        only where its cuboid SDF is below the smallest cuboid SDF there plus this, 0 farther
+        (:func:`residual_reach`; an approximation whose soft-union weight is bounded). Both
+        limits may be set; a point then needs both.
         """
         if use_residual and self.residual is None:
             raise ValueError("use_residual=True but the scene has no residual field")
@@ -121,12 +126,35 @@ class SilhouetteScene(nn.Module):
             local = _local_per_ray(points, poses).flatten(1, 2)
         half_size = self.boxes.decode_half_size()[:, None, :]
         distances = cuboid_sdf(local, half_size.expand_as(local))
-        if use_residual and residual_margin is None:
+        if use_residual and residual_margin is None and residual_reach is None:
             distances = distances + self.residual(local)
         elif use_residual:
-            near_box = distances.detach() < residual_margin
+            cuboid = distances.detach()
+            near_box = torch.ones_like(cuboid, dtype=torch.bool)
+            if residual_margin is not None:
+                near_box = near_box & (cuboid < residual_margin)
+            if residual_reach is not None:
+                near_box = near_box & (cuboid < cuboid.min(dim=0).values + residual_reach)
             distances = distances + self.residual.forward_masked(local, near_box)
         return distances.transpose(0, 1).reshape(*batch_shape, self.boxes.num_boxes)
+
+    def residual_reach(self, cutoff: float | None, temperature: float) -> float | None:
+        """Metres above the smallest cuboid SDF at a point beyond which an instance's residual
+        is skipped: ``R_max + cutoff * temperature`` (None: never skipped).
+
+        Why the weight is bounded: with ``f_n = c_n + R_n`` and ``0 <= R_n < R_max``, the
+        nearest cuboid ``m`` has ``f_m < c_m + R_max``; an instance with
+        ``c_n >= c_m + R_max + k T`` has ``f_n - f_m > k T``, so its soft-union weight is below
+        ``exp(-k)`` of instance ``m``'s, whatever either residual is. Taking its residual as 0
+        there moves the scene SDF ``sum_n s_n f_n`` by at most ``R_max x e^-k (1 + x)`` with
+        ``x = (f_n - f) / T >= k`` (about 4e-8 m at k = 20), and the rendered labels by less
+        than ``e^-k``. An approximation, not exact: the default (None) evaluates everywhere.
+        """
+        if cutoff is None:
+            return None
+        if self.residual is None:
+            raise ValueError("residual_cutoff needs a residual field")
+        return self.residual.upper_bound + cutoff * temperature
 
     def reachable_instance_sdf(
         self,
@@ -175,6 +203,7 @@ class SilhouetteScene(nn.Module):
         perturb: bool = True,
         generator: torch.Generator | None = None,
         poses: RayBoxPoses | None = None,
+        residual_cutoff: float | None = None,
     ) -> SceneRender:
         """Render soft instance labels along rays (NeuS with hierarchical sampling).
 
@@ -201,6 +230,9 @@ class SilhouetteScene(nn.Module):
             perturb: jitter the coarse samples.
             generator: random source of the jitter and of the fine samples.
             poses: where each ray sees each box (moving boxes); None = the scene's boxes.
+            residual_cutoff: skip an instance's residual where its soft-union weight is below
+                ``exp(-residual_cutoff)`` of the nearest box's (:func:`residual_reach`);
+                None = everywhere (exact, the released code).
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
@@ -212,13 +244,13 @@ class SilhouetteScene(nn.Module):
         distances = self.coarse_to_fine(
             origins, directions, coarse, fine_samples, std=std, temperature=temperature,
             soft=soft, use_residual=use_residual, residual_margin=residual_margin,
-            perturb=perturb, generator=generator, poses=poses,
+            perturb=perturb, generator=generator, poses=poses, residual_cutoff=residual_cutoff,
         )
         return self.render_sections(
             origins, directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
-            poses=poses,
+            poses=poses, residual_cutoff=residual_cutoff,
         )
 
     def render_in_boxes(
@@ -242,6 +274,7 @@ class SilhouetteScene(nn.Module):
         perturb: bool = True,
         generator: torch.Generator | None = None,
         poses: RayBoxPoses | None = None,
+        residual_cutoff: float | None = None,
     ) -> SceneRender:
         """Like :meth:`render`, but samples each ray only where it passes within ``margin``
         metres of a box (the fast preset's renderer).
@@ -267,7 +300,7 @@ class SilhouetteScene(nn.Module):
             margin: metres each box is grown by before the slab test.
             reachable_only: evaluate each ray's SDF only for the boxes it reaches.
             poses: where each ray sees each box (moving boxes; slab test included).
-            Others as in :meth:`render`.
+            Others (``residual_cutoff`` too) as in :meth:`render`.
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
@@ -298,12 +331,13 @@ class SilhouetteScene(nn.Module):
             hit_origins, hit_directions, coarse, fine_samples, std=std, temperature=temperature,
             soft=soft, use_residual=use_residual, residual_margin=residual_margin,
             perturb=perturb, generator=generator, reach=reach, poses=hit_poses,
+            residual_cutoff=residual_cutoff,
         )
         inner = self.render_sections(
             hit_origins, hit_directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
-            reach=reach, poses=hit_poses,
+            reach=reach, poses=hit_poses, residual_cutoff=residual_cutoff,
         )
         rows = hit.nonzero(as_tuple=True)[0]
         rendered = rendered.index_put((rows,), inner.labels)
@@ -326,16 +360,19 @@ class SilhouetteScene(nn.Module):
         generator: torch.Generator | None,
         reach: Bool[Tensor, "R N"] | None = None,
         poses: RayBoxPoses | None = None,
+        residual_cutoff: float | None = None,
     ) -> Float[Tensor, "R S"]:
         """The hierarchical sampling pass of both renderers, without gradients: the scene SDF at
         the sorted ``coarse`` distances gives NeuS weights, ``fine_samples`` more distances are
         drawn from them by inverse CDF; returns the sorted union (``S = C + fine_samples``,
         metres). ``reach`` as in :meth:`render_sections`."""
         union = soft_union if soft else hard_union
+        reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
         with torch.no_grad():
             points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
             if reach is None:
-                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses)
+                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses,
+                                                 residual_reach=reach_m)
             else:
                 instance_sdf = self.reachable_instance_sdf(points, reach, poses)
             sdf, _ = union(instance_sdf, temperature)
@@ -361,6 +398,7 @@ class SilhouetteScene(nn.Module):
         residual_margin: float | None = None,
         reach: Bool[Tensor, "R N"] | None = None,
         poses: RayBoxPoses | None = None,
+        residual_cutoff: float | None = None,
     ) -> SceneRender:
         """The differentiable part of :meth:`render`: render at given sorted sample distances
         (metres, no gradient through them), one section between each consecutive pair.
@@ -376,11 +414,13 @@ class SilhouetteScene(nn.Module):
         deltas = distances[:, 1:] - distances[:, :-1]
         midpoints = (distances[:, 1:] + distances[:, :-1]) / 2
         building_graph = torch.is_grad_enabled()
+        reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
         with torch.enable_grad():
             points = origins[:, None, :] + midpoints[..., None] * directions[:, None, :]
             points = points.detach().requires_grad_(True)
             if reach is None or use_residual:
-                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses)
+                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses,
+                                                 residual_reach=reach_m)
             else:
                 instance_sdf = self.reachable_instance_sdf(points, reach, poses)
             scene_sdf, labels = union(instance_sdf, temperature)
