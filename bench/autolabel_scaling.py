@@ -52,6 +52,16 @@ GRID = [  # (cars, views, resolution): one axis at a time around 10 cars, 16 vie
 ]
 
 
+def car_boxes(cars: int) -> tuple[np.ndarray, np.ndarray]:
+    """The scene's cars: centres (cars, 3), aligned frame (x right, y down, z forward; the
+    target camera at the origin, 1.55 m above the road) and yaws (cars,), radians."""
+    length, car_height, car_width = CAR_SIZE
+    centres = np.array([[(-3.5 if i % 2 == 0 else 3.5), CAMERA_HEIGHT - car_height / 2,
+                         8.0 + 6.0 * (i // 2)] for i in range(cars)])
+    yaws = np.where(np.arange(cars) % 2 == 0, -math.pi / 2, math.pi / 2) + 0.05
+    return centres, yaws
+
+
 def scene_views(cars: int, views: int, resolution: str):
     """The synthetic target's :class:`TargetViews` (camera frame = gravity-aligned frame)."""
     from vsrd.autolabel.views import TargetViews
@@ -62,10 +72,7 @@ def scene_views(cars: int, views: int, resolution: str):
     width, height = int(FULL[0] * scale), int(FULL[1] * scale)
     intrinsics = KITTI360_K.copy()
     intrinsics[:2] *= scale
-    length, car_height, car_width = CAR_SIZE
-    centres = np.array([[(-3.5 if i % 2 == 0 else 3.5), CAMERA_HEIGHT - car_height / 2,
-                         8.0 + 6.0 * (i // 2)] for i in range(cars)])
-    yaws = np.where(np.arange(cars) % 2 == 0, -math.pi / 2, math.pi / 2) + 0.05
+    centres, yaws = car_boxes(cars)
     offsets = np.arange(views) - views // 2  # camera z positions (m); target at 0
     order = [views // 2] + [i for i in range(views) if offsets[i] != 0]  # target first
     aligned_to_view, masks, boxes = [], [], np.zeros((views, cars, 4), np.float32)

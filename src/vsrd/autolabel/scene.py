@@ -61,16 +61,25 @@ def soft_union(
         >>> round(float(sdf), 4), labels.argmax().item()
         (0.0, 0)
     """
-    labels = torch.softmax(-instance_sdf / temperature, dim=-1)
-    return (labels * instance_sdf).sum(dim=-1), labels
+    if instance_sdf.dim() < 2:
+        labels = torch.softmax(-instance_sdf / temperature, dim=-1)
+        return (labels * instance_sdf).sum(dim=-1), labels
+    # The same sums over the instance axis, taken as the second-last axis of a transposed view:
+    # torch's CPU softmax over a short last axis (N ~ 10) is several times slower than over an
+    # outer one (same values to float rounding; bench/autolabel_speed.md, speed round).
+    swapped = instance_sdf.transpose(-1, -2)
+    labels = torch.softmax(-swapped / temperature, dim=-2)
+    return (labels * swapped).sum(dim=-2), labels.transpose(-1, -2)
 
 
 def hard_union(
     instance_sdf: Float[Tensor, "*b N"], temperature: float
 ) -> tuple[Float[Tensor, "*b"], Float[Tensor, "*b N"]]:
     """Union as the exact ``min_n f_n`` (the paper's equation), labels still ``softmin(f / T)``."""
-    labels = torch.softmax(-instance_sdf / temperature, dim=-1)
-    return instance_sdf.min(dim=-1).values, labels
+    if instance_sdf.dim() < 2:
+        return instance_sdf.min(dim=-1).values, torch.softmax(-instance_sdf / temperature, dim=-1)
+    labels = torch.softmax(-instance_sdf.transpose(-1, -2) / temperature, dim=-2)  # see soft_union
+    return instance_sdf.min(dim=-1).values, labels.transpose(-1, -2)
 
 
 class SilhouetteScene(nn.Module):
