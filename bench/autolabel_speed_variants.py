@@ -50,10 +50,14 @@ def _replace(config: AutolabelConfig, **sections) -> AutolabelConfig:
 
 
 def variants() -> dict[str, AutolabelConfig]:
-    """The candidate settings, by name; ``base`` is today's ``fast``."""
-    base = fast_preset()
+    """The candidate settings, by name; ``fast`` is the imported code's preset, ``base`` is
+    ``fast`` before issue 13 (512 rays of 16 + 16 samples; ``rays256-samples8`` is the ``fast``
+    preset since)."""
+    base = _replace(fast_preset(), rays={"rays_per_step": 512},
+                    render={"coarse_samples": 16, "fine_samples": 16})
     fast = base.fast
     return {
+        "fast": fast_preset(),
         "base": base,
         "rays256": _replace(base, rays={"rays_per_step": 256}),
         "samples8": _replace(base, render={"coarse_samples": 8, "fine_samples": 8}),
