@@ -365,9 +365,10 @@ def fast_preset() -> AutolabelConfig:
     """The default: the paper's target rules, losses, box parameterisation, learning rates and
     annealing ends on a short, bounded optimisation (measured in bench/autolabel_speed.md):
     boxes start from their masks; 256 rays per step of 8 + 8 samples inside the boxes grown
-    by a few NeuS std (512 rays of 16 + 16 until issue 13: the same AP at half the time); at most 500 steps (learning rates decay to 1/100, std and temperature
-    anneal over them), usually stopped earlier by the motion test; no residual distance field
-    (it shapes the silhouette, not the box, and costs about 3x per step)."""
+    by a few NeuS std (512 rays of 16 + 16 until issue 13: the same AP at half the time); at
+    most 500 steps (learning rates decay to 1/100, std and temperature anneal over them),
+    usually stopped earlier by the motion test; no residual distance field (it shapes the
+    silhouette, not the box, and costs about 3x per step)."""
     return AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=256),
