@@ -88,6 +88,8 @@ def _parity_configs():
     fast = fast_preset()
     fast = dataclasses.replace(
         fast.with_steps(80), targets=TargetConfig(num_sources=4), rays=RayConfig(rays_per_step=128),
+        # the samples `fast` drew when these numbers were pinned (8 + 8 since issue 13)
+        render=dataclasses.replace(fast.render, coarse_samples=16, fine_samples=16),
         fast=dataclasses.replace(
             fast.fast, initialisation=InitialisationConfig(yaw_hypotheses=2, search_steps=30),
             min_steps=20, stop_window=10,

@@ -93,7 +93,10 @@ def test_paper_losses_are_pinned(box_target):
 
 def test_fast_losses_are_pinned(box_target):
     views, small = box_target
-    config = _on_small_scene(fast_preset(), small)
+    # Pinned with the preset's 16 + 16 samples of before issue 13 (the loop's numbers are
+    # pinned here, not the preset's values: `fast` draws 8 + 8 since).
+    old_samples = dataclasses.replace(fast_preset().render, coarse_samples=16, fine_samples=16)
+    config = _on_small_scene(dataclasses.replace(fast_preset(), render=old_samples), small)
     losses = _losses(optimise_target(views, config))
     torch.testing.assert_close(torch.tensor(losses, dtype=torch.float64),
                                torch.tensor(FAST_TOTALS, dtype=torch.float64),
