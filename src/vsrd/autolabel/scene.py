@@ -155,9 +155,9 @@ class SilhouetteScene(nn.Module):
         nearest cuboid ``m`` has ``f_m < c_m + R_max``; an instance with
         ``c_n >= c_m + R_max + k T`` has ``f_n - f_m > k T``, so its soft-union weight is below
         ``exp(-k)`` of instance ``m``'s, whatever either residual is. Taking its residual as 0
-        there moves the scene SDF ``sum_n s_n f_n`` by at most ``R_max x e^-k (1 + x)`` with
-        ``x = (f_n - f) / T >= k`` (about 4e-8 m at k = 20), and the rendered labels by less
-        than ``e^-k``. An approximation, not exact: the default (None) evaluates everywhere.
+        there moves the scene SDF ``sum_n s_n f_n`` by about ``R_max s_n (1 + x)`` at most, with
+        ``x = (f_n - f) / T >= k`` and ``s_n <= e^-x``, so by ``R_max (1 + k) e^-k`` (about
+        4e-8 m at k = 20), and the rendered labels by less than ``e^-k``. An approximation, not exact: the default (None) evaluates everywhere.
         """
         if cutoff is None:
             return None
