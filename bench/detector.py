@@ -88,6 +88,9 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--finetune-steps", type=int, default=None, help="row (d); default: steps / 4")
     parser.add_argument("--batch-size", type=int, default=None)
     parser.add_argument("--learning-rate", type=float, default=None)
+    parser.add_argument("--warmup-steps", type=int, default=None)
+    parser.add_argument("--batch-norm", choices=["frozen", "trained"], default=None,
+                        help="BatchNorm of the pretrained backbone (default: the recipe's)")
     parser.add_argument("--image-scale", type=float, default=0.5,
                         help="resize of the half-resolution synthetic images (0.5: the CPU recipe's 352x96)")
     parser.add_argument("--backbone", choices=["efficientnet_lite0", "resnet_small"], default="efficientnet_lite0")
@@ -156,7 +159,9 @@ def label_quality(gt: Path, pseudo: Path, names: list[str], work: Path) -> dict[
 
 def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
     chosen = recipe(args.recipe)
-    model = ModelConfig(pretrained=not args.no_pretrained)
+    model = dataclasses.replace(chosen.detector.model, pretrained=not args.no_pretrained)
+    if args.batch_norm is not None:
+        model = dataclasses.replace(model, batch_norm=args.batch_norm)
     if args.backbone == "resnet_small":
         model = ModelConfig.small()
     targets = TargetConfig.unfiltered() if args.unfiltered else TargetConfig()
@@ -165,7 +170,8 @@ def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
     config = dataclasses.replace(chosen.detector, model=model, targets=targets,
                                  input=InputConfig(image_scale=args.image_scale))
     changes = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
-                                 "learning_rate": args.learning_rate}.items() if v is not None}
+                                 "learning_rate": args.learning_rate,
+                                 "warmup_steps": args.warmup_steps}.items() if v is not None}
     train = dataclasses.replace(chosen.train, progress=False, **changes)
     return config, train
 

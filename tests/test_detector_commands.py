@@ -72,3 +72,44 @@ def test_missing_and_foreign_checkpoints_fail_with_the_path(tmp_path):
     (tmp_path / "corrupt.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="corrupt.pt"):
         load_detector(tmp_path / "corrupt.pt")
+
+
+@pytest.mark.parametrize("content", [b"not a checkpoint", b""])
+def test_detect_with_a_corrupt_checkpoint_reports_one_line(tmp_path, capsys, content):
+    from vsrd.cli import main
+    from vsrd.detector.toy import write_toy_sequence
+
+    write_toy_sequence(tmp_path / "data" / "toy0", tmp_path / "labels", frames=1, seed=0)
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(content)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as raised:
+        main(["detect", "--ckpt", str(corrupt), "--root", str(tmp_path / "data"),
+              "--sequences", "toy0", "--out", str(tmp_path / "pred"), "--no-progress"])
+    assert raised.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = [line for line in err.splitlines() if line.startswith("vsrd")]
+    assert len(lines) == 1 and lines[0].startswith("vsrd detect: error: ")
+    assert f"{corrupt}: cannot read checkpoint" in lines[0]
+
+
+def test_detect_with_a_checkpoint_of_another_network_reports_one_line(tmp_path, capsys):
+    from vsrd.cli import main
+    from vsrd.detector.checkpoint import checkpoint_state, save_checkpoint
+    from vsrd.detector.config import DetectorConfig, ModelConfig
+    from vsrd.detector.model import MonocularDetector
+    from vsrd.detector.toy import write_toy_sequence
+
+    write_toy_sequence(tmp_path / "data" / "toy0", tmp_path / "labels", frames=1, seed=0)
+    config = DetectorConfig(model=ModelConfig.tiny())
+    state = checkpoint_state(MonocularDetector(config.model), config, 0)
+    state["config"]["model"]["neck_channels"] = 32  # the weights no longer fit the configuration
+    save_checkpoint(tmp_path / "mismatch.pt", state)
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as raised:
+        main(["detect", "--ckpt", str(tmp_path / "mismatch.pt"), "--root", str(tmp_path / "data"),
+              "--sequences", "toy0", "--out", str(tmp_path / "pred"), "--no-progress"])
+    assert raised.value.code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and "does not match this detector" in err

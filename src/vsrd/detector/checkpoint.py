@@ -8,9 +8,15 @@ from typing import Any
 import torch
 from torch import nn
 
+from vsrd.data.sequence import DataError
 from vsrd.detector.config import DetectorConfig, config_to_dict, detector_config_from_dict
 from vsrd.detector.model import MonocularDetector
 from vsrd.files import save_torch_atomic
+
+class CheckpointError(DataError):
+    """A checkpoint file that exists but is not a readable vsrd detector checkpoint (a
+    :class:`DataError`, so the command line reports it as one line)."""
+
 
 CHECKPOINT_NAME = "last.pt"
 """File name of the latest checkpoint inside a training output folder."""
@@ -52,16 +58,21 @@ def read_checkpoint(path: Path) -> dict[str, Any]:
     try:
         state = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as error:  # torch raises many types for corrupt files
-        raise ValueError(f"{path}: cannot read checkpoint ({error})") from None
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointError(f"{path}: cannot read checkpoint ({first_line})") from None
     if not isinstance(state, dict) or "model" not in state or "config" not in state:
-        raise ValueError(f"{path}: not a vsrd detector checkpoint (no 'model' and 'config')")
+        raise CheckpointError(f"{path}: not a vsrd detector checkpoint (no 'model' and 'config')")
     return state
 
 
 def load_detector(path: Path, device: torch.device | str = "cpu") -> tuple[MonocularDetector, DetectorConfig]:
     """The network of a checkpoint in eval mode, and its configuration."""
     state = read_checkpoint(path)
-    config = detector_config_from_dict(state["config"])
-    model = MonocularDetector(config.model)
-    model.load_state_dict(state["model"])
+    try:
+        config = detector_config_from_dict(state["config"])
+        model = MonocularDetector(config.model)
+        model.load_state_dict(state["model"])
+    except (TypeError, RuntimeError, KeyError) as error:
+        first_line = str(error).strip().splitlines()[0] if str(error).strip() else type(error).__name__
+        raise CheckpointError(f"{path}: checkpoint does not match this detector ({first_line})") from None
     return model.to(device).eval(), config

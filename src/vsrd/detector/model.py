@@ -131,7 +131,8 @@ class MonocularDetector(nn.Module):
         self.config = config
         self.backbone = build_backbone(config)
         self.frozen_batch_norm = False
-        """True once ImageNet weights are loaded: BatchNorm then stays on their statistics."""
+        """True once ImageNet weights are loaded with ``batch_norm="frozen"``: BatchNorm then
+        stays on their statistics."""
         self.neck = UpsamplingNeck(config)
         self.heads = nn.ModuleDict(
             {
@@ -163,8 +164,9 @@ class MonocularDetector(nn.Module):
         and the ``pretrained`` extra is installed); returns whether weights were loaded."""
         if self.config.backbone != "efficientnet_lite0" or not self.config.pretrained:
             return False
-        self.frozen_batch_norm = load_pretrained_features(self.backbone)
-        return self.frozen_batch_norm
+        loaded = load_pretrained_features(self.backbone)
+        self.frozen_batch_norm = loaded and self.config.batch_norm == "frozen"
+        return loaded
 
     def train(self, mode: bool = True) -> MonocularDetector:
         """Training mode, except that pretrained BatchNorm keeps its stored statistics."""
