@@ -13,7 +13,8 @@
   in memory and loaded in the main process. Measured on the synthetic benchmark
   (``bench/detector.md``, section 2): at 300 steps, BatchNorm trained instead of frozen took
   ground-truth AP_BEV@0.3 Easy from 19.3 to 32.2, and learning rate 3e-3 instead of 1e-3 from
-  32.2 to 40.5 (one seed each).
+  32.2 to 40.5 (one seed each; over 3 seeds the recipe reaches 32.9 ± 5.4 Easy, 40.7 ± 2.5
+  Hard).
 """
 
 from __future__ import annotations
