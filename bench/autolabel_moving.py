@@ -6,8 +6,8 @@ Usage (resumable: finished targets are skipped on rerun)::
     python bench/autolabel_moving.py --work /tmp/vsrd-moving [--data exact noisy] \
         [--targets 8] [--rows static motion ...] [--threads 1]
 
-1. Generates the bench sequence unless it exists: ``vsrd synth``'s moving preset where the
-   generator has one (:data:`MOVING_PRESET`), else 16 parked + 6 moving cars (seed 1), exact and
+1. Generates the bench sequence unless it exists: ``vsrd synth --preset moving --seed 1``
+   (:data:`MOVING_PRESET`: 7 moving cars of varied behaviour, 14 parked), exact and
    with pose noise (5 cm, 0.2 degrees per frame) + mask noise (+-2 px morphology, 1 px blur).
 2. Labels ``--targets`` targets spread evenly over the sequence with each row's configuration
    (the ``fast`` preset with or without the motion model and its design choices).
@@ -31,19 +31,21 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, MotionConfig, fast_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.kitti_labels import KittiObject, read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
-from vsrd.evaluation import evaluate_frames
+from vsrd.data.synthetic_config import MOVING_PRESET as SYNTH_MOVING_PRESET
+from vsrd.evaluation import EvaluationConfig, evaluate_frames
 from vsrd.iou import bev_iou
 
-MOVING_PRESET = {"seed": 1, "moving_cars": 6, "parked_cars": 16}
-"""Generator options of the bench scene (>= 6 moving cars)."""
+MOVING_PRESET = {"seed": 1, **SYNTH_MOVING_PRESET}
+"""Generator options of the bench scene: ``vsrd synth --preset moving --seed 1`` (7 moving cars
+of varied behaviour, 14 parked)."""
 
 DATA = {
     "exact": SynthConfig(progress=False, **MOVING_PRESET),
@@ -59,6 +61,7 @@ def _with_motion(**changes) -> AutolabelConfig:
 ROWS = {
     "static": lambda: dataclasses.replace(fast_preset(), motion=None),
     "motion": lambda: _with_motion(),
+    "motion-paper-confidence": lambda: _with_motion(confidence="paper"),
     "motion-no-yaw-rate": lambda: _with_motion(use_yaw_rate=False),
     "motion-1-yaw": lambda: _with_motion(yaw_hypotheses=1),
     "motion-ratio-0.8": lambda: _with_motion(loss_ratio=0.8, min_loss_gain=0.0),
@@ -102,10 +105,12 @@ def evaluate_row(sequence, ground_truth, true_poses, out: Path, targets, records
         for obj, is_moving in zip(labels, moving):
             best = float(bev_iou(boxes, box7(obj)[None]).max()) if len(boxes) else 0.0
             ious[bool(is_moving)].append(best)
-    table = {}
+    table, devkit = {}, {}
     for objects in ("moving", "static"):
-        ap = evaluate_frames(gt, pred, gt_moving=flags, objects=objects).ap["AP40"]
-        table[objects] = {metric: ap[metric]["0.5"]["easy"] for metric in ("bev", "3d")}
+        for walk, into in (("uncapped", table), ("devkit", devkit)):
+            ap = evaluate_frames(gt, pred, gt_moving=flags, objects=objects,
+                                 config=EvaluationConfig(recall_thresholds=walk)).ap["AP40"]
+            into[objects] = {metric: ap[metric]["0.5"]["easy"] for metric in ("bev", "3d")}
     decisions = {"moving_as_moving": 0, "moving": 0, "static_as_moving": 0, "static": 0}
     for target, record in zip(targets, records):
         truth = {box.instance_id: box.moving for box in ground_truth.in_camera(
@@ -124,6 +129,7 @@ def evaluate_row(sequence, ground_truth, true_poses, out: Path, targets, records
         "static_median_bev_iou": float(np.median(ious[False])) if ious[False] else None,
         "moving_iou_above_0.5": float(np.mean(np.array(ious[True]) > 0.5)) if ious[True] else None,
         "ap_easy": table,
+        "ap_easy_devkit": devkit,
         "decisions": decisions,
         "seconds_per_target": float(np.mean([r["wall"] for r in records])),
         "steps_per_target": float(np.mean([r["steps"] for r in records])),

@@ -426,3 +426,10 @@ class MotionConfig:
     direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
     use_yaw_rate: bool = True
     """Fit a yaw rate (CTRV); False: constant velocity along a fixed heading."""
+    confidence: Literal["paper", "ground-contact"] = "ground-contact"
+    """Confidence of moving boxes: paper (the mean 2D IoU, as static boxes) or ground-contact
+    (that times the expected BEV overlap under the depth uncertainty of the box's ground contact:
+    :mod:`vsrd.autolabel.motion_confidence`; a far moving car whose depth the road barely fixes
+    ranks low). Static boxes always keep the paper confidence."""
+    bottom_edge_px: float = 1.0
+    """Floor of a mask bottom edge's precision (pixels) in the ground-contact confidence."""

@@ -42,6 +42,7 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
     target_record_path,
     write_target,
 )
+from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
 from vsrd.autolabel.view_confidence import score_view_consistency
@@ -107,6 +108,9 @@ def optimise_and_score(
                                masks=masks)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
+    if config.motion is not None and config.motion.confidence == "ground-contact":
+        confidence = ground_contact_confidence(confidence, boxes, projection, group_views,
+                                               config.motion)
     labels = group_labels(boxes, confidence, group_views, projection)
     record = target_record(target, boxes, confidence, group_views, config)
     for box, value in zip(record["boxes"], paper_confidence):

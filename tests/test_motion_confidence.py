@@ -1,0 +1,68 @@
+"""Confidence of moving boxes: the ground-contact depth factor falls with distance and with a
+poor fit of the bottom edges across views; static boxes keep the paper confidence."""
+
+import numpy as np
+import pytest
+import torch
+
+from vsrd.autolabel.motion import ctrv_poses, project_boxes_per_view
+from vsrd.autolabel.motion_confidence import ground_contact_factor, moving_confidence
+
+INTRINSICS = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
+IMAGE_SIZE = (640, 240)
+CAMERA_HEIGHT = 1.55
+SIZE = torch.tensor([[4.0, 1.5, 1.8]])
+
+
+def factor_of(depth: float, yaw: float, bottom_shift_px: float = 0.0, views: int = 5) -> float:
+    """Factor of one car on the road ``depth`` m ahead, driving along its heading at 5 m/s, seen
+    by a still camera; the mask boxes are the box's own projections with their bottom edges
+    moved by ``bottom_shift_px`` in alternate views (a fit that disagrees across views)."""
+    centre = torch.tensor([[0.0, CAMERA_HEIGHT - 0.75, depth]])
+    dt = torch.linspace(-0.4, 0.4, views)
+    view_centre, view_yaw = ctrv_poses(centre, torch.tensor([yaw]), torch.tensor([5.0]),
+                                       torch.zeros(1), dt)
+    aligned_to_view = torch.eye(4).expand(views, 4, 4)
+    projected, valid = project_boxes_per_view(view_centre, SIZE, view_yaw, aligned_to_view,
+                                              INTRINSICS, IMAGE_SIZE, 0.1)
+    masks = projected.clone()
+    masks[::2, :, 3] -= bottom_shift_px
+    factor = ground_contact_factor(view_centre, SIZE, view_yaw, projected, valid, masks,
+                                   torch.ones(views, 1, dtype=torch.bool), aligned_to_view,
+                                   INTRINSICS, IMAGE_SIZE[1], CAMERA_HEIGHT, 1.0)
+    return float(factor[0])
+
+
+def test_factor_matches_the_ground_contact_depth_error():
+    """A car ahead (length along the ray) at 20 m: sigma = Z^2 / (f h) * 1 px = 400 / 775 m,
+    factor (l - sigma) / (l + sigma) (the views' depths differ by at most 2 m: median ~ 20 m)."""
+    sigma = 20.0**2 / (500.0 * CAMERA_HEIGHT)
+    assert factor_of(20.0, -np.pi / 2) == pytest.approx((4.0 - sigma) / (4.0 + sigma), abs=0.01)
+
+
+def test_far_cars_and_crossing_cars_rank_lower():
+    near, far = factor_of(10.0, -np.pi / 2), factor_of(40.0, -np.pi / 2)
+    crossing = factor_of(20.0, 0.0)
+    ahead = factor_of(20.0, -np.pi / 2)
+    assert near > 0.85 and far < 0.4 and near > ahead > far
+    # Crossing: only the width (1.8 m) lies along the ray, so the same depth error costs more.
+    assert crossing < ahead
+
+
+def test_factor_falls_when_the_views_disagree():
+    """The same car, bottom edges off by 4 px in alternate views: a poor fit across views."""
+    good, poor = factor_of(15.0, -np.pi / 2), factor_of(15.0, -np.pi / 2, bottom_shift_px=4.0)
+    assert poor < 0.75 * good
+
+
+def test_masks_cut_by_the_image_bottom_do_not_count():
+    """A car so near that its mask touches the image bottom: no view counts, factor 1."""
+    assert factor_of(3.0, -np.pi / 2) == 1.0
+
+
+def test_static_boxes_keep_the_paper_confidence():
+    confidence = np.array([0.9, 0.8, 0.7])
+    moving = np.array([True, False, False])
+    result = moving_confidence(confidence, moving, np.array([0.5, 0.1, 0.1]))
+    np.testing.assert_allclose(result, [0.45, 0.8, 0.7])
+    np.testing.assert_array_equal(moving_confidence(confidence, None, np.zeros(3)), confidence)
