@@ -62,6 +62,8 @@ ROWS = {
     "static": lambda: dataclasses.replace(fast_preset(), motion=None),
     "motion": lambda: _with_motion(),
     "motion-paper-confidence": lambda: _with_motion(confidence="paper"),
+    "motion-free-static-paper-confidence": lambda: _with_motion(
+        grounded_static=False, min_loss_gain=1.0, confidence="paper"),
     "motion-no-yaw-rate": lambda: _with_motion(use_yaw_rate=False),
     "motion-1-yaw": lambda: _with_motion(yaw_hypotheses=1),
     "motion-ratio-0.8": lambda: _with_motion(loss_ratio=0.8, min_loss_gain=0.0),

@@ -66,3 +66,47 @@ def test_static_boxes_keep_the_paper_confidence():
     result = moving_confidence(confidence, moving, np.array([0.5, 0.1, 0.1]))
     np.testing.assert_allclose(result, [0.45, 0.8, 0.7])
     np.testing.assert_array_equal(moving_confidence(confidence, None, np.zeros(3)), confidence)
+
+
+def test_decision_compares_moving_with_a_parked_car_on_the_ground():
+    """decide_motion on hand-built views (a camera driving at 10 m/s; one parked car, one car
+    driving ahead at 9 m/s) whose free static start is poor (3 m off in depth, as a truncated
+    or far car's can be): the grounded static hypothesis explains the parked car as well as
+    the moving one does, so it stays parked; the driving car is still called moving."""
+    import dataclasses
+    import math
+
+    from vsrd.autolabel.config import MotionConfig, fast_preset
+    from vsrd.autolabel.motion import boxes_at_views
+    from vsrd.autolabel.motion_decision import decide_motion
+    from vsrd.autolabel.views import TargetViews
+
+    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
+    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
+    aligned_to_view[:, 2, 3] = -10.0 * dt
+    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
+    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
+    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
+    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
+                                           torch.zeros(2), torch.tensor([False, True]), dt,
+                                           CAMERA_HEIGHT)
+    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
+                                                 INTRINSICS, IMAGE_SIZE, 0.1)
+    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
+                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
+                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
+                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    poor_static = (truth + torch.tensor([[0.0, -0.3, -3.0], [0.0, 0.0, -3.0]]), size, yaw)
+    base = fast_preset()
+    chosen = {}
+    for grounded in (False, True):
+        config = dataclasses.replace(base, motion=MotionConfig(camera_height=CAMERA_HEIGHT,
+                                                               grounded_static=grounded))
+        chosen[grounded] = decide_motion(poor_static, views, config, True)
+    assert chosen[True].moving.tolist() == [False, True]
+    assert float(chosen[True].speed[0]) == 0.0
+    # The evidence: the grounded static loss of the parked car is near its moving loss and far
+    # below the poor free static fit; the driving car's static loss stays well above its moving one.
+    assert float(chosen[True].static_loss[0]) < 0.5 * float(chosen[False].static_loss[0])
+    assert float(chosen[True].static_loss[0]) < float(chosen[True].moving_loss[0]) + 0.5
+    assert float(chosen[True].static_loss[1]) > 3 * float(chosen[True].moving_loss[1])

@@ -414,7 +414,7 @@ class MotionConfig:
     """A box is moving only if its fitted speed exceeds this (m/s)."""
     loss_ratio: float = 0.6
     """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
-    min_loss_gain: float = 1.0
+    min_loss_gain: float = 1.5
     """...and at least this much lower (projection-loss units, about pixels): a parked car whose
     static fit is already good never switches for a small gain bought by two more parameters."""
     search_steps: int = 200
@@ -426,6 +426,11 @@ class MotionConfig:
     direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
     use_yaw_rate: bool = True
     """Fit a yaw rate (CTRV); False: constant velocity along a fixed heading."""
+    grounded_static: bool = True
+    """The decision also fits a parked car on the ground (the moving fit with speed and yaw rate
+    held at zero) and compares the moving hypothesis with the better static one, so a box is
+    called moving for moving, not for the ground plane (False: against the initialiser's free
+    static fit only)."""
     confidence: Literal["paper", "ground-contact"] = "ground-contact"
     """Confidence of moving boxes: paper (the mean 2D IoU, as static boxes) or ground-contact
     (that times the expected BEV overlap under the depth uncertainty of the box's ground contact:

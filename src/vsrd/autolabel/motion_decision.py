@@ -2,14 +2,17 @@
 
 Per box two hypotheses are fitted to the multi-view projection loss only (cheap: no
 rendering): static (the initialiser's fit, or a projection-only fit made here) and moving (from
-the single-view estimate on the ground plane, speed and yaw rate free, several yaws). The moving
-one is kept only where it explains the mask boxes clearly better (:func:`select_moving`: loss
-ratio, absolute gain) and its speed exceeds a threshold; parked cars stay at exactly zero speed.
+the single-view estimate on the ground plane, speed and yaw rate free, several yaws), and, with
+``MotionConfig.grounded_static``, the same fit with speed and yaw rate held at zero (a parked car
+on the ground; the static loss is the lower of the two static ones). The moving one is kept only
+where it explains the mask boxes clearly better (:func:`select_moving`: loss ratio, absolute
+gain) and its speed exceeds a threshold; parked cars stay at exactly zero speed.
 Never reads ground truth. Frame: the target's gravity-aligned frame; metres, seconds, radians.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import torch
@@ -194,14 +197,14 @@ def choose_motion(
     )
 
 
-def motion_start(
+def decide_motion(
     start: tuple[Tensor, Tensor, Tensor],
     views,
     config,
     start_is_static_fit: bool,
-) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
-    """The motion model's start of one target (CPU): decide static or moving per box and give
-    the moving boxes their fitted start.
+) -> MotionStart:
+    """The static-or-moving decision of one target (CPU), with its evidence per box: the
+    chosen hypotheses of :func:`motion_start` before they become its start.
 
     The static hypothesis is ``start`` where the initialiser already fitted it to the projection
     loss (``start_is_static_fit``, the fast ``mask_start``), else a projection-only fit from the
@@ -240,7 +243,39 @@ def motion_start(
         *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
         config.boxes.half_size_range, config=motion, **projection,
     )
-    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    if motion.grounded_static:
+        static_loss = torch.minimum(static_loss, grounded_static_loss(
+            single, geometry, views.timestamps.to(dtype), config, projection))
+    return choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+
+
+def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tensor, " N"]:
+    """Per-box projection loss of the moving hypothesis's fit with its speed and yaw rate held at
+    zero: a parked car on the ground, fitted from the same start, with the same steps and yaws.
+
+    The moving hypothesis differs from the initialiser's static fit in two ways: it moves, and it
+    rests on the ground plane (from the single-view estimate). Against this hypothesis it gains
+    only by moving, so a parked car whose free static fit is poor (truncated, far, occluded) is
+    not called moving for the ground plane's sake (``MotionConfig.grounded_static``).
+    """
+    held = dataclasses.replace(config.motion, max_speed=0.0, max_yaw_rate=0.0)
+    *_, loss = fit_moving_hypothesis(
+        *single, *geometry, dt, config.boxes.location_range, config.boxes.half_size_range,
+        config=held, **projection,
+    )
+    return loss
+
+
+def motion_start(
+    start: tuple[Tensor, Tensor, Tensor],
+    views,
+    config,
+    start_is_static_fit: bool,
+) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
+    """The motion model's start of one target (CPU): decide static or moving per box
+    (:func:`decide_motion`) and give the moving boxes their fitted start."""
+    motion = config.motion
+    chosen = decide_motion(start, views, config, start_is_static_fit)
     flags = chosen.moving
     keep = lambda new, old: torch.where(  # noqa: E731
         flags.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
