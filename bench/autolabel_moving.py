@@ -58,12 +58,21 @@ def _with_motion(**changes) -> AutolabelConfig:
     return dataclasses.replace(fast_preset(), motion=MotionConfig(**changes))
 
 
+def _wheel_contact(config: AutolabelConfig) -> AutolabelConfig:
+    """The masks' bottoms are wheel contacts: 0.25 m ground clearance + under-body fill
+    (``RobustConfig``, as the robust preset has them), for every box."""
+    return dataclasses.replace(config, robust=dataclasses.replace(
+        config.robust, ground_clearance=0.25, fill_under_body=True))
+
+
 ROWS = {
     "static": lambda: dataclasses.replace(fast_preset(), motion=None),
     "motion": lambda: _with_motion(),
-    "motion-paper-confidence": lambda: _with_motion(confidence="paper"),
+    "motion-ground-contact-confidence": lambda: _with_motion(confidence="ground-contact"),
     "motion-free-static-paper-confidence": lambda: _with_motion(
         grounded_static=False, min_loss_gain=1.0, confidence="paper"),
+    "static-wheel-contact": lambda: _wheel_contact(dataclasses.replace(fast_preset(), motion=None)),
+    "motion-wheel-contact": lambda: _wheel_contact(_with_motion()),
     "motion-no-yaw-rate": lambda: _with_motion(use_yaw_rate=False),
     "motion-1-yaw": lambda: _with_motion(yaw_hypotheses=1),
     "motion-ratio-0.8": lambda: _with_motion(loss_ratio=0.8, min_loss_gain=0.0),

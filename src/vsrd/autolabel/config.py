@@ -362,7 +362,9 @@ def fast_preset() -> AutolabelConfig:
     boxes start from their masks; 512 rays per step of 16 + 16 samples inside the boxes grown
     by a few NeuS std; at most 500 steps (learning rates decay to 1/100, std and temperature
     anneal over them), usually stopped earlier by the motion test; no residual distance field
-    (it shapes the silhouette, not the box, and costs about 3x per step)."""
+    (it shapes the silhouette, not the box, and costs about 3x per step); moving cars by the
+    motion model (:class:`MotionConfig`, bench/autolabel_moving.md; ``config.motion:none`` for
+    the static world)."""
     return AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=512),
@@ -370,6 +372,7 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
+        motion=MotionConfig(),
     )
 
 
@@ -431,10 +434,11 @@ class MotionConfig:
     held at zero) and compares the moving hypothesis with the better static one, so a box is
     called moving for moving, not for the ground plane (False: against the initialiser's free
     static fit only)."""
-    confidence: Literal["paper", "ground-contact"] = "ground-contact"
-    """Confidence of moving boxes: paper (the mean 2D IoU, as static boxes) or ground-contact
-    (that times the expected BEV overlap under the depth uncertainty of the box's ground contact:
-    :mod:`vsrd.autolabel.motion_confidence`; a far moving car whose depth the road barely fixes
-    ranks low). Static boxes always keep the paper confidence."""
+    confidence: Literal["paper", "ground-contact"] = "paper"
+    """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
+    static boxes) or ground-contact (that times the expected BEV overlap under the depth
+    uncertainty of the box's ground contact: :mod:`vsrd.autolabel.motion_confidence`; a far
+    moving car whose depth the road barely fixes ranks low; measured worse on the moving bench:
+    moving AP 54.2 against 62.9, static AP the same). Static boxes always keep the paper one."""
     bottom_edge_px: float = 1.0
     """Floor of a mask bottom edge's precision (pixels) in the ground-contact confidence."""

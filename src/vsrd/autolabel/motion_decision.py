@@ -13,6 +13,7 @@ Never reads ground truth. Frame: the target's gravity-aligned frame; metres, sec
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -33,6 +34,7 @@ from vsrd.autolabel.motion import (
     on_ground,
     project_boxes_per_view,
 )
+from vsrd.autolabel.robust import clearance_projected_boxes, project_mask_boxes
 from vsrd.geometry import project_boxes
 
 
@@ -95,12 +97,16 @@ def fit_moving_hypothesis(
     near: float = 0.1,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    project=project_boxes_per_view,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]:
     """Fit every box as a moving car on the ground to the multi-view projection loss alone.
 
     ``yaw_hypotheses`` yaws per box (spread over [0, pi) from ``yaw``), all boxes of all
     hypotheses one batched Adam run of ``search_steps`` (box ``n`` against mask column ``n``,
     already matched), speed and yaw rate from 0; per box the hypothesis with the lowest loss wins.
+
+    ``project``: per-view boxes -> 2D boxes (:func:`~vsrd.autolabel.motion.project_boxes_per_view`,
+    or the wheel-contact boxes of :func:`vsrd.autolabel.robust.project_mask_boxes`).
 
     Returns:
         ``(centre, size, yaw, speed, yaw_rate, loss)`` of the winners at the target time, the
@@ -136,7 +142,7 @@ def fit_moving_hypothesis(
 
     def per_box_loss() -> Tensor:
         _, box_size, _, _, _, view_centre, view_yaw = decoded()
-        projected, _ = project_boxes_per_view(
+        projected, _ = project(
             view_centre, box_size, view_yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(
@@ -165,10 +171,12 @@ def static_projection_loss(
     near: float = 0.1,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    project=project_boxes,
 ) -> Float[Tensor, " N"]:
-    """Per-box projection loss of static boxes (box ``n`` against mask column ``n``)."""
+    """Per-box projection loss of static boxes (box ``n`` against mask column ``n``); ``project``
+    as in :func:`fit_moving_hypothesis`, for static boxes."""
     with torch.no_grad():
-        projected, _ = project_boxes(
+        projected, _ = project(
             centre, size, yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(
@@ -224,28 +232,36 @@ def decide_motion(
         raise ValueError("the motion model needs the views' timestamps")
     init = config.fast.initialisation if config.fast is not None else InitialisationConfig()
     dtype = views.mask_boxes.dtype
+    robust = config.robust
+    clearance = robust.ground_clearance > 0
     single = tuple(value.to(dtype) for value in boxes_from_mask_boxes(
         views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
         views.image_size, init,
+        wheel_inset=(robust.wheel_inset_length, robust.wheel_inset_width) if clearance else (0.0, 0.0),
     ))
     projection = dict(near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
                       diou_weight=config.losses.diou_weight)
+    # With a ground clearance the masks are compared with the body-and-wheels box, as in the loop.
+    moving_projection = dict(projection, project=functools.partial(project_mask_boxes, config=robust)
+                             if clearance else project_boxes_per_view)
+    static_projection = dict(projection, project=functools.partial(
+        clearance_projected_boxes, config=robust) if clearance else project_boxes)
     geometry = (views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
                 views.image_size)
     static = tuple(start)
     if not start_is_static_fit:
         static = refine_by_projection(
             *single, *geometry, config.boxes.location_range, config.boxes.half_size_range,
-            config=init, **projection,
+            config=init, **static_projection,
         )
-    static_loss = static_projection_loss(*static, *geometry, **projection)
+    static_loss = static_projection_loss(*static, *geometry, **static_projection)
     *moving, moving_loss = fit_moving_hypothesis(
         *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
-        config.boxes.half_size_range, config=motion, **projection,
+        config.boxes.half_size_range, config=motion, **moving_projection,
     )
     if motion.grounded_static:
         static_loss = torch.minimum(static_loss, grounded_static_loss(
-            single, geometry, views.timestamps.to(dtype), config, projection))
+            single, geometry, views.timestamps.to(dtype), config, moving_projection))
     return choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
 
 
