@@ -133,7 +133,9 @@ def test_label_sequence_runs_the_fast_loop(tiny, tmp_path):
     from vsrd.autolabel.run import label_sequence
 
     root, name = tiny
-    config = _small_fast(steps=25)
+    # Static world: the saved scene state then holds the boxes only (a motion model adds its
+    # speed and yaw-rate parameters; test_autolabel_motion covers that route).
+    config = dataclasses.replace(_small_fast(steps=25), motion=None)
     sequence = read_kitti360(root, name)
     summary = label_sequence(sequence, tmp_path / "out", config, max_targets=1, progress=False)
     assert summary.labeled == 1

@@ -21,6 +21,7 @@ from vsrd.autolabel.components import components_for
 from vsrd.autolabel.config import (
     FastConfig,
     InitialisationConfig,
+    MotionConfig,
     RayConfig,
     TargetConfig,
     fast_preset,
@@ -147,6 +148,7 @@ def test_presets_differ_only_where_their_configs_differ():
     assert _differing_keys(paper, fast) == {
         "preset", "rays.rays_per_step", "render.coarse_samples", "render.fine_samples",
         "losses.use_residual", "optim.steps", "optim.warmup_steps", "optim.log_every", "fast",
+        "motion",
     }
     assert _differing_keys(paper, quick) == {
         "preset", "targets.num_sources", "rays.rays_per_step", "residual.embedding_dim",
@@ -161,12 +163,16 @@ def test_the_loop_picks_its_components_from_the_fast_field_only():
     assert (paper.initialiser, paper.renderer, paper.motion, paper.stopping,
             paper.rematch_every) == ("shared_start", "dense", "static", "never", 1)
     assert (fast.initialiser, fast.renderer, fast.motion, fast.stopping,
-            fast.rematch_every) == ("mask_start", "in_boxes", "static", "settled", 10)
-    # Everything but `fast` (schedule, samples, losses, name) leaves the components alone...
+            fast.rematch_every) == ("mask_start", "in_boxes", "ctrv", "settled", 10)
+    # Everything but `fast` and `motion` (schedule, samples, losses, name) leaves the components
+    # alone...
     assert components_for(quick_preset()) == paper
-    assert components_for(dataclasses.replace(fast_preset(), fast=None)) == paper
-    # ...and the fast field alone switches them, its rematch_every included.
-    assert components_for(dataclasses.replace(paper_preset(), fast=FastConfig())) == fast
+    assert components_for(dataclasses.replace(fast_preset(), fast=None, motion=None)) == paper
+    # ...the fast field alone switches the loop's parts, its rematch_every included, and the
+    # motion field the motion model.
+    assert components_for(dataclasses.replace(paper_preset(), fast=FastConfig(),
+                                              motion=MotionConfig())) == fast
+    assert components_for(dataclasses.replace(fast_preset(), motion=None)).motion == "static"
     assert components_for(dataclasses.replace(
         paper_preset(), fast=FastConfig(rematch_every=3))).rematch_every == 3
 

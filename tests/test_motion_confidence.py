@@ -110,3 +110,46 @@ def test_decision_compares_moving_with_a_parked_car_on_the_ground():
     assert float(chosen[True].static_loss[0]) < 0.5 * float(chosen[False].static_loss[0])
     assert float(chosen[True].static_loss[0]) < float(chosen[True].moving_loss[0]) + 0.5
     assert float(chosen[True].static_loss[1]) > 3 * float(chosen[True].moving_loss[1])
+
+
+def test_decision_fits_wheel_contact_masks_with_the_wheel_contact_projection():
+    """Mask boxes made as a car's mask has them (body above 0.25 m, wheel contacts inset from
+    the ends; :func:`vsrd.autolabel.robust.project_mask_boxes`) of a car driving ahead at 9 m/s:
+    with ``robust.ground_clearance`` the decision's moving fit uses the same projection and puts
+    the car at its true depth; without it the box's end is fitted to the wheel contact and the
+    box lands further away."""
+    import dataclasses
+    import math
+
+    from vsrd.autolabel.config import MotionConfig, RobustConfig, fast_preset
+    from vsrd.autolabel.motion import boxes_at_views
+    from vsrd.autolabel.motion_decision import decide_motion
+    from vsrd.autolabel.robust import project_mask_boxes
+    from vsrd.autolabel.views import TargetViews
+
+    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
+    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
+    aligned_to_view[:, 2, 3] = -10.0 * dt
+    size = torch.tensor([[4.4, 1.6, 1.8]])
+    truth = torch.tensor([[0.5, CAMERA_HEIGHT - 0.8, 10.0]])
+    yaw = torch.tensor([-math.pi / 2])
+    robust = RobustConfig(ground_clearance=0.25)
+    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([9.0]), torch.zeros(1),
+                                           torch.tensor([True]), dt, CAMERA_HEIGHT)
+    mask_boxes, visible = project_mask_boxes(view_centre, size, view_yaw, aligned_to_view,
+                                             INTRINSICS, IMAGE_SIZE, 0.1, robust)
+    views = TargetViews(frames=tuple(range(9)), instance_ids=(1,), intrinsics=INTRINSICS,
+                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
+                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
+                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    static = (truth + torch.tensor([[0.0, 0.0, 5.0]]), size, yaw)
+    depth_error = {}
+    for clearance in (0.0, 0.25):
+        config = dataclasses.replace(
+            fast_preset(), motion=MotionConfig(camera_height=CAMERA_HEIGHT),
+            robust=RobustConfig(ground_clearance=clearance))
+        chosen = decide_motion(static, views, config, True)
+        assert chosen.moving.tolist() == [True]
+        depth_error[clearance] = float(chosen.centre[0, 2] - truth[0, 2])
+    assert abs(depth_error[0.25]) < 0.25
+    assert depth_error[0.0] > depth_error[0.25] + 0.2
