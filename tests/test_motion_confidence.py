@@ -153,3 +153,41 @@ def test_decision_fits_wheel_contact_masks_with_the_wheel_contact_projection():
         depth_error[clearance] = float(chosen.centre[0, 2] - truth[0, 2])
     assert abs(depth_error[0.25]) < 0.25
     assert depth_error[0.0] > depth_error[0.25] + 0.2
+
+
+def test_the_scoring_hook_scales_only_moving_boxes():
+    """ground_contact_confidence on the scoring route's objects (project_group): a far moving
+    car's confidence falls, a parked car's stays the paper value, and the paper option leaves
+    both alone (run.py applies the hook only for confidence="ground-contact")."""
+    import dataclasses
+    import math
+
+    from vsrd.autolabel.config import MotionConfig
+    from vsrd.autolabel.loop import OptimisedBoxes
+    from vsrd.autolabel.motion_confidence import ground_contact_confidence
+    from vsrd.autolabel.scoring import project_group
+    from vsrd.autolabel.views import TargetViews
+
+    dt = torch.tensor([0.0, -0.2, 0.2])
+    boxes = OptimisedBoxes(
+        instance_ids=(1, 2),
+        centre=np.array([[2.0, CAMERA_HEIGHT - 0.75, 40.0], [-4.0, CAMERA_HEIGHT - 0.75, 40.0]]),
+        size=np.array([[4.2, 1.5, 1.8], [4.2, 1.5, 1.8]]),
+        yaw=np.array([-math.pi / 2, -math.pi / 2]),
+        moving=np.array([True, False]), speed=np.array([8.0, 0.0]), yaw_rate=np.zeros(2),
+        view_times=dt.numpy(),
+    )
+    empty = TargetViews(frames=(10, 9, 11), instance_ids=(1, 2), intrinsics=INTRINSICS,
+                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
+                        aligned_to_view=torch.eye(4).repeat(3, 1, 1),
+                        mask_boxes=torch.zeros(3, 2, 4),
+                        mask_visible=torch.ones(3, 2, dtype=torch.bool), instance_sdfs=None,
+                        timestamps=dt)
+    masks = project_group(boxes, empty, 0.1).boxes2d
+    views = dataclasses.replace(empty, mask_boxes=masks)
+    projection = project_group(boxes, views, 0.1)
+    paper = np.array([0.9, 0.9])
+    scaled = ground_contact_confidence(paper, boxes, projection, views,
+                                       MotionConfig(camera_height=CAMERA_HEIGHT))
+    assert scaled[0] < 0.5 * paper[0]
+    assert scaled[1] == paper[1]
