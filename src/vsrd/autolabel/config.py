@@ -368,7 +368,9 @@ def fast_preset() -> AutolabelConfig:
     by a few NeuS std (512 rays of 16 + 16 until issue 13: the same AP at half the time); at
     most 500 steps (learning rates decay to 1/100, std and temperature anneal over them),
     usually stopped earlier by the motion test; no residual distance field (it shapes the
-    silhouette, not the box, and costs about 3x per step)."""
+    silhouette, not the box, and costs about 3x per step); moving cars by the motion model
+    (:class:`MotionConfig`, bench/autolabel_moving.md; ``config.motion:none`` for the static
+    world)."""
     return AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=256),
@@ -376,6 +378,7 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
+        motion=MotionConfig(),
     )
 
 
@@ -420,7 +423,7 @@ class MotionConfig:
     """A box is moving only if its fitted speed exceeds this (m/s)."""
     loss_ratio: float = 0.6
     """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
-    min_loss_gain: float = 1.0
+    min_loss_gain: float = 1.5
     """...and at least this much lower (projection-loss units, about pixels): a parked car whose
     static fit is already good never switches for a small gain bought by two more parameters."""
     search_steps: int = 200
@@ -432,3 +435,16 @@ class MotionConfig:
     direction of travel says which way a car faces; a crossing car starts 90 degrees off)."""
     use_yaw_rate: bool = True
     """Fit a yaw rate (CTRV); False: constant velocity along a fixed heading."""
+    grounded_static: bool = True
+    """The decision also fits a parked car on the ground (the moving fit with speed and yaw rate
+    held at zero) and compares the moving hypothesis with the better static one, so a box is
+    called moving for moving, not for the ground plane (False: against the initialiser's free
+    static fit only)."""
+    confidence: Literal["paper", "ground-contact"] = "paper"
+    """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
+    static boxes) or ground-contact (that times the expected BEV overlap under the depth
+    uncertainty of the box's ground contact: :mod:`vsrd.autolabel.motion_confidence`; a far
+    moving car whose depth the road barely fixes ranks low; measured worse on the moving bench:
+    moving AP 54.2 against 62.9, static AP the same). Static boxes always keep the paper one."""
+    bottom_edge_px: float = 1.0
+    """Floor of a mask bottom edge's precision (pixels) in the ground-contact confidence."""

@@ -2,14 +2,18 @@
 
 Per box two hypotheses are fitted to the multi-view projection loss only (cheap: no
 rendering): static (the initialiser's fit, or a projection-only fit made here) and moving (from
-the single-view estimate on the ground plane, speed and yaw rate free, several yaws). The moving
-one is kept only where it explains the mask boxes clearly better (:func:`select_moving`: loss
-ratio, absolute gain) and its speed exceeds a threshold; parked cars stay at exactly zero speed.
+the single-view estimate on the ground plane, speed and yaw rate free, several yaws), and, with
+``MotionConfig.grounded_static``, the same fit with speed and yaw rate held at zero (a parked car
+on the ground; the static loss is the lower of the two static ones). The moving one is kept only
+where it explains the mask boxes clearly better (:func:`select_moving`: loss ratio, absolute
+gain) and its speed exceeds a threshold; parked cars stay at exactly zero speed.
 Never reads ground truth. Frame: the target's gravity-aligned frame; metres, seconds, radians.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import functools
 from dataclasses import dataclass
 
 import torch
@@ -30,6 +34,7 @@ from vsrd.autolabel.motion import (
     on_ground,
     project_boxes_per_view,
 )
+from vsrd.autolabel.robust import clearance_projected_boxes, project_mask_boxes
 from vsrd.geometry import project_boxes
 
 
@@ -92,12 +97,16 @@ def fit_moving_hypothesis(
     near: float = 0.1,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    project=project_boxes_per_view,
 ) -> tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]:
     """Fit every box as a moving car on the ground to the multi-view projection loss alone.
 
     ``yaw_hypotheses`` yaws per box (spread over [0, pi) from ``yaw``), all boxes of all
     hypotheses one batched Adam run of ``search_steps`` (box ``n`` against mask column ``n``,
     already matched), speed and yaw rate from 0; per box the hypothesis with the lowest loss wins.
+
+    ``project``: per-view boxes -> 2D boxes (:func:`~vsrd.autolabel.motion.project_boxes_per_view`,
+    or the wheel-contact boxes of :func:`vsrd.autolabel.robust.project_mask_boxes`).
 
     Returns:
         ``(centre, size, yaw, speed, yaw_rate, loss)`` of the winners at the target time, the
@@ -133,7 +142,7 @@ def fit_moving_hypothesis(
 
     def per_box_loss() -> Tensor:
         _, box_size, _, _, _, view_centre, view_yaw = decoded()
-        projected, _ = project_boxes_per_view(
+        projected, _ = project(
             view_centre, box_size, view_yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(
@@ -162,10 +171,12 @@ def static_projection_loss(
     near: float = 0.1,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    project=project_boxes,
 ) -> Float[Tensor, " N"]:
-    """Per-box projection loss of static boxes (box ``n`` against mask column ``n``)."""
+    """Per-box projection loss of static boxes (box ``n`` against mask column ``n``); ``project``
+    as in :func:`fit_moving_hypothesis`, for static boxes."""
     with torch.no_grad():
-        projected, _ = project_boxes(
+        projected, _ = project(
             centre, size, yaw, aligned_to_view, intrinsics, image_size, near
         )
         return projection_loss_per_instance(
@@ -194,14 +205,14 @@ def choose_motion(
     )
 
 
-def motion_start(
+def decide_motion(
     start: tuple[Tensor, Tensor, Tensor],
     views,
     config,
     start_is_static_fit: bool,
-) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
-    """The motion model's start of one target (CPU): decide static or moving per box and give
-    the moving boxes their fitted start.
+) -> MotionStart:
+    """The static-or-moving decision of one target (CPU), with its evidence per box: the
+    chosen hypotheses of :func:`motion_start` before they become its start.
 
     The static hypothesis is ``start`` where the initialiser already fitted it to the projection
     loss (``start_is_static_fit``, the fast ``mask_start``), else a projection-only fit from the
@@ -221,26 +232,66 @@ def motion_start(
         raise ValueError("the motion model needs the views' timestamps")
     init = config.fast.initialisation if config.fast is not None else InitialisationConfig()
     dtype = views.mask_boxes.dtype
+    robust = config.robust
+    clearance = robust.ground_clearance > 0
     single = tuple(value.to(dtype) for value in boxes_from_mask_boxes(
         views.mask_boxes[0].double(), views.intrinsics.double(), views.aligned_to_camera.double(),
         views.image_size, init,
+        wheel_inset=(robust.wheel_inset_length, robust.wheel_inset_width) if clearance else (0.0, 0.0),
     ))
     projection = dict(near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
                       diou_weight=config.losses.diou_weight)
+    # With a ground clearance the masks are compared with the body-and-wheels box, as in the loop.
+    moving_projection = dict(projection, project=functools.partial(project_mask_boxes, config=robust)
+                             if clearance else project_boxes_per_view)
+    static_projection = dict(projection, project=functools.partial(
+        clearance_projected_boxes, config=robust) if clearance else project_boxes)
     geometry = (views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
                 views.image_size)
     static = tuple(start)
     if not start_is_static_fit:
         static = refine_by_projection(
             *single, *geometry, config.boxes.location_range, config.boxes.half_size_range,
-            config=init, **projection,
+            config=init, **static_projection,
         )
-    static_loss = static_projection_loss(*static, *geometry, **projection)
+    static_loss = static_projection_loss(*static, *geometry, **static_projection)
     *moving, moving_loss = fit_moving_hypothesis(
         *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
-        config.boxes.half_size_range, config=motion, **projection,
+        config.boxes.half_size_range, config=motion, **moving_projection,
     )
-    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    if motion.grounded_static:
+        static_loss = torch.minimum(static_loss, grounded_static_loss(
+            single, geometry, views.timestamps.to(dtype), config, moving_projection))
+    return choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+
+
+def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tensor, " N"]:
+    """Per-box projection loss of the moving hypothesis's fit with its speed and yaw rate held at
+    zero: a parked car on the ground, fitted from the same start, with the same steps and yaws.
+
+    The moving hypothesis differs from the initialiser's static fit in two ways: it moves, and it
+    rests on the ground plane (from the single-view estimate). Against this hypothesis it gains
+    only by moving, so a parked car whose free static fit is poor (truncated, far, occluded) is
+    not called moving for the ground plane's sake (``MotionConfig.grounded_static``).
+    """
+    held = dataclasses.replace(config.motion, max_speed=0.0, max_yaw_rate=0.0)
+    *_, loss = fit_moving_hypothesis(
+        *single, *geometry, dt, config.boxes.location_range, config.boxes.half_size_range,
+        config=held, **projection,
+    )
+    return loss
+
+
+def motion_start(
+    start: tuple[Tensor, Tensor, Tensor],
+    views,
+    config,
+    start_is_static_fit: bool,
+) -> tuple[tuple[Tensor, Tensor, Tensor], MotionParameters]:
+    """The motion model's start of one target (CPU): decide static or moving per box
+    (:func:`decide_motion`) and give the moving boxes their fitted start."""
+    motion = config.motion
+    chosen = decide_motion(start, views, config, start_is_static_fit)
     flags = chosen.moving
     keep = lambda new, old: torch.where(  # noqa: E731
         flags.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
