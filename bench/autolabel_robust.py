@@ -45,6 +45,7 @@ from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic_config import SEGMENTER_MASK_NOISE
 from vsrd.evaluation import evaluate_frames
 
 POSE_NOISE = dict(pose_noise_translation=0.05, pose_noise_rotation=0.2)
@@ -53,83 +54,24 @@ MILD_MASKS = dict(mask_morphology_px=2, mask_blur_px=1.0)
 """+-2 px morphology, 1 px blur (the issue's mild mask noise)."""
 
 
-@dataclass(frozen=True)
-class SegmenterLike:
-    """Bench-local stand-in for segmenter-like masks and drifting poses, applied to a written
-    sequence (until ``vsrd synth`` has its own options, issue 12's data side): each car mask
-    through a low-resolution mask head (area-downsampled by ``head_factor``, upsampled
-    bilinearly, thresholded at 0.5), missed with probability
-    ``miss_scale * exp(-area / miss_area)`` (small cars more often), ``blobs`` one-frame false
-    positive blobs with fresh ids, and a random-walk drift of the recorded poses
-    (``drift_translation`` m and ``drift_rotation`` degrees per frame and axis) on top of the
-    generator's per-frame noise. Labeling reads the result like any sequence."""
-
-    head_factor: int = 4
-    miss_scale: float = 0.5
-    miss_area: float = 1500.0
-    blobs: int = 3
-    drift_translation: float = 0.0
-    drift_rotation: float = 0.0
-    seed: int = 1
-
-
-def make_segmenter_like(root: Path, sequence_name: str, noise: SegmenterLike) -> None:
-    """Rewrite the instance maps (and, with drift, ``cam0_to_world.txt``) of a written sequence."""
-    import cv2
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(noise.seed)
-    folder = root / "data_2d_semantics" / "train" / sequence_name / "image_00" / "instance"
-    files = sorted(folder.glob("*.png"))
-    blob_frames = set(rng.choice(len(files), size=min(noise.blobs, len(files)), replace=False).tolist())
-    for index, path in enumerate(files):
-        values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        height, width = values.shape
-        out = np.where(values // 1000 == 26, 0, values).astype(values.dtype)
-        for value in np.unique(values):
-            if value // 1000 != 26 or value % 1000 == 0:
-                continue
-            mask = values == value
-            if rng.random() < noise.miss_scale * np.exp(-mask.sum() / noise.miss_area):
-                continue
-            small = cv2.resize(mask.astype(np.float32), (width // noise.head_factor,
-                               height // noise.head_factor), interpolation=cv2.INTER_AREA)
-            head = cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
-            out[head & (out == 0)] = value
-        if index in blob_frames:
-            centre = (int(rng.integers(100, width - 100)), int(rng.integers(150, height - 40)))
-            blob = np.zeros((height, width), np.uint8)
-            cv2.ellipse(blob, centre, (30, 18), 0, 0, 360, 1, -1)
-            out[(blob > 0) & (values // 1000 != 26)] = 26 * 1000 + 900 + index % 90
-        cv2.imwrite(str(path), out)
-    if noise.drift_translation > 0 or noise.drift_rotation > 0:
-        poses = root / "data_poses" / sequence_name / "cam0_to_world.txt"
-        rows = [line.split() for line in poses.read_text().splitlines() if line.strip()]
-        walk_t, walk_r, lines = np.zeros(3), np.zeros(3), []
-        for row in rows:
-            walk_t = walk_t + rng.normal(0, noise.drift_translation, 3)
-            walk_r = walk_r + rng.normal(0, np.radians(noise.drift_rotation), 3)
-            pose = np.array(row[1:], dtype=float).reshape(4, 4)
-            drift = np.eye(4)
-            drift[:3, :3] = Rotation.from_rotvec(walk_r).as_matrix()
-            drift[:3, 3] = walk_t
-            pose = drift @ pose
-            lines.append(" ".join([row[0], *(f"{v:.12g}" for v in pose.reshape(-1))]))
-        poses.write_text("\n".join(lines) + "\n")
+SEGMENTER = SEGMENTER_MASK_NOISE
+"""``vsrd synth --mask-noise segmenter``: a 28x28 mask head, 1.5 px smooth boundary jitter, masks
+missed with probability exp(-area / 250 px), id switches and splits (1 % per car and frame),
+0.3 false-positive blobs per frame, touching neighbours merged 30 % of the time."""
+DRIFT = dict(pose_drift_translation=0.01, pose_drift_rotation=0.02)
+"""A random walk of 1 cm and 0.02 degrees per frame and axis on top of the per-frame noise."""
 
 
 DATA = {
-    "exact": (SynthConfig(progress=False), None),
-    "pose": (SynthConfig(progress=False, **POSE_NOISE), None),
-    "mild-masks": (SynthConfig(progress=False, **MILD_MASKS), None),
-    "pose+mild-masks": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), None),
-    "segmenter": (SynthConfig(progress=False, **MILD_MASKS), SegmenterLike()),
-    "segmenter+pose": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), SegmenterLike()),
-    "segmenter+pose+drift": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE),
-                             SegmenterLike(drift_translation=0.01, drift_rotation=0.02)),
+    "exact": SynthConfig(progress=False),
+    "pose": SynthConfig(progress=False, **POSE_NOISE),
+    "mild-masks": SynthConfig(progress=False, **MILD_MASKS),
+    "segmenter": SynthConfig(progress=False, **SEGMENTER),
+    "segmenter+pose": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE),
+    "segmenter+pose+drift": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE, **DRIFT),
 }
-"""The bench sequences: the default scene (60 frames, 1408x376, seed 0) with (generator)
-pose / mask noise and (bench stand-in) segmenter-like masks and pose drift."""
+"""The bench sequences: the default ``vsrd synth`` scene (60 frames, 1408x376, seed 0) with the
+generator's own pose / mask noise options."""
 
 
 CONFIGS = {"old": fast_preset, "new": robust_preset}
@@ -220,7 +162,8 @@ def run_config(
         targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
     else:
         planned, skipped = find_targets(ids, config.targets, sequence.name,
-                                        min_track_frames=config.robust.min_track_frames)
+                                        min_track_frames=config.robust.min_track_frames,
+                                        max_mask_gap=config.robust.max_mask_gap)
         targets = select_targets(planned, (0, 1), count, spread=True)
     records, started = [], time.perf_counter()
     for target in targets:
@@ -242,6 +185,8 @@ def main() -> None:
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
     parser.add_argument("--finished-only", action="store_true",
                         help="evaluate the targets already labeled; label nothing")
+    parser.add_argument("--prepare", action="store_true",
+                        help="only generate the data sets (one process, before the labeling runs)")
     parser.add_argument("--table", action="store_true",
                         help="only print one table of every WORK/report-*.json (runs split over "
                              "processes, one per data set)")
@@ -259,14 +204,14 @@ def main() -> None:
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
     for data in args.data:
-        synth, segmenter = DATA[data]
+        synth = DATA[data]
         root = args.work / "data" / data
         ready = root / "bench-ready"  # written last: a killed generation is redone
         if not ready.is_file():
-            generate_sequence(root, synth)
-            if segmenter is not None:
-                make_segmenter_like(root, synth.sequence_name, segmenter)
+            generate_sequence(root, dataclasses.replace(synth, workers=1))
             ready.write_text("ok\n")
+        if args.prepare:
+            continue
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only

@@ -179,6 +179,7 @@ def test_paper_preset_keeps_every_robust_piece_off():
         assert robust.view_weighting == "none" and not robust.missing_mask_unknown
         assert robust.ground_clearance == 0.0 and not robust.fill_under_body
         assert robust.min_track_frames == 1 and robust.confidence == "paper"
+        assert robust.max_mask_gap == 0
 
 
 def test_robust_preset_is_fast_plus_the_robust_pieces():
@@ -190,4 +191,4 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
     assert dataclasses.replace(robust, robust=fast.robust, preset="fast") == fast
     assert fast.robust == RobustConfig(), "fast stays the measured default"
     assert robust.robust.ground_clearance > 0 and robust.robust.min_track_frames == 3
-    assert robust.robust.confidence == "view-consistency"
+    assert robust.robust.confidence == "view-consistency" and robust.robust.max_mask_gap == 2

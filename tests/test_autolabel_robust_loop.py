@@ -136,6 +136,32 @@ def test_one_frame_spurious_id_keeps_the_groups_labels(tmp_path):
     assert len(labels) == 2, "frame 5 keeps both cars' labels"
 
 
+def test_a_flickering_mask_keeps_the_groups_labels(tmp_path):
+    """Car 3's mask missing in frames 9 and 10 (the middle): with gaps filled, one group, the
+    target moves to frame 8 (both masks), and frames 9 and 10 keep both cars' labels."""
+    root = scene.write_box_scene(tmp_path / "kitti360")
+    masks = root / "data_2d_semantics" / "train" / scene.SEQUENCE / "image_00" / "instance"
+    for frame in (9, 10):
+        path = masks / f"{frame:010d}.png"
+        values = np.array(Image.open(path))
+        values[values == 26 * 1000 + 3] = 7000
+        Image.fromarray(values).save(path)
+    sequence = read_kitti360(root, scene.SEQUENCE)
+    released = dataclasses.replace(scene.scene_config().with_steps(2))
+    targets, _ = plan_targets(sequence, released)
+    assert all(len(t.group_frames) < 20 for t in targets), "the released rule splits the group"
+    config = dataclasses.replace(released, robust=RobustConfig(max_mask_gap=2))
+    out = tmp_path / "out"
+    summary = label_sequence(sequence, out, config, progress=False)
+    assert summary.targets == 1 and summary.skipped == []
+    record = json.loads(target_record_path(out, scene.SEQUENCE, 8).read_text())
+    assert record["group_frames"] == list(range(20))
+    assert record["gap_filled_ids"] == [26003] and record["dropped_ids"] == []
+    assert sorted(box["instance_id"] for box in record["boxes"]) == [26003, 26008]
+    for frame in (9, 10):
+        assert len(read_kitti_labels(label_path(out, scene.SEQUENCE, frame))) == 2
+
+
 def test_view_consistency_confidence_in_the_record(box_scene, tmp_path):
     _, sequence = box_scene
     config = _config(RobustConfig(confidence="view-consistency", ground_clearance=0.2,

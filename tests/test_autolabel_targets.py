@@ -143,3 +143,74 @@ def test_drop_short_tracks_keeps_long_tracks_and_empties_frames_of_only_glitches
     assert dropped == {6: [1, 2]}
     assert kept == {0: (5,), 1: (5,), 2: (), 3: (5,), 4: (), 5: (5,)}
     assert drop_short_tracks(ids, 1) == (ids, {})
+
+
+def _flickering_car_frames():
+    """Cars 7 and 8 in frames 0..29; a small car 5 whose mask flickers: missing in 9, 10 and 20."""
+    ids = {frame: (5, 7, 8) for frame in range(30)}
+    for frame in (9, 10, 20):
+        ids[frame] = (7, 8)
+    return ids
+
+
+def test_fill_gaps_fills_short_gaps_only_between_visible_frames():
+    from vsrd.autolabel.targets import fill_gaps
+
+    ids = {0: (), 1: (1,), 2: (), 3: (), 4: (1,), 5: (), 6: (), 7: (), 8: (1,), 9: ()}
+    filled, gaps = fill_gaps(ids, 2)
+    assert filled == {0: (), 1: (1,), 2: (1,), 3: (1,), 4: (1,), 5: (), 6: (), 7: (), 8: (1,), 9: ()}
+    assert gaps == {1: [2, 3]}, "a 3-frame gap stays, the track ends are not extended"
+    assert fill_gaps(ids, 0) == (ids, {})
+
+
+def test_a_flickering_small_car_splits_the_group_in_the_released_rule():
+    targets, skipped = find_targets(_flickering_car_frames(), TargetConfig(num_sources=8), "seq")
+    assert len(targets) + len(skipped) == 5, "groups 0-8, 9-10, 11-19, 20, 21-29"
+    assert all(len(t.group_frames) <= 10 for t in targets)
+
+
+def test_a_flickering_small_car_keeps_one_group_with_gaps_filled(caplog):
+    with caplog.at_level("WARNING", logger="vsrd.autolabel.targets"):
+        targets, skipped = find_targets(_flickering_car_frames(), TargetConfig(num_sources=8),
+                                        "seq", max_mask_gap=2)
+    assert skipped == [] and len(targets) == 1
+    target = targets[0]
+    assert target.group_frames == tuple(range(30))
+    assert target.instance_ids == (5, 7, 8), "the flickering car is labeled too"
+    assert target.gap_filled_ids == (5,) and target.dropped_ids == ()
+    assert target.target_frame == 14
+    assert set(target.source_frames) <= set(range(30)) - {14}
+    warning = [r.getMessage() for r in caplog.records if r.levelname == "WARNING"]
+    assert len(warning) == 1 and "instance 5" in warning[0] and "(9, 10, 20)" in warning[0]
+
+
+def test_the_target_frame_is_one_where_every_key_id_has_a_mask():
+    ids = _flickering_car_frames()
+    ids[14] = ids[13] = (7, 8)  # the middle frames lose car 5
+    targets, _ = find_targets(ids, TargetConfig(num_sources=8), "seq", max_mask_gap=2)
+    assert [t.target_frame for t in targets] == [15], "nearest the middle (14) with car 5's mask"
+    assert targets[0].instance_ids == (5, 7, 8)
+
+
+def test_spurious_id_and_flicker_together_keep_the_group():
+    ids = _flickering_car_frames()
+    ids[12] = (5, 7, 8, 99)
+    targets, skipped = find_targets(ids, TargetConfig(num_sources=8, covisibility=0.75), "seq",
+                                    min_track_frames=3, max_mask_gap=2)
+    assert skipped == [] and [t.group_frames for t in targets] == [tuple(range(30))]
+    assert targets[0].dropped_ids == (99,) and targets[0].gap_filled_ids == (5,)
+
+
+def test_a_key_id_without_a_mask_in_its_group_is_dropped_and_logged(caplog):
+    # car 6 ends at frame 13, car 8 has no mask in frame 14 only, car 9 starts at frame 15
+    ids = {frame: (6, 7, 8) for frame in range(14)}
+    ids[14] = (7,)
+    for frame in range(15, 30):
+        ids[frame] = (7, 8, 9)
+    with caplog.at_level("WARNING", logger="vsrd.autolabel.targets"):
+        targets, _ = find_targets(ids, TargetConfig(num_sources=8, covisibility=0.5), "seq",
+                                  max_mask_gap=2)
+    lone = [t for t in targets if t.group_frames == (14,)]
+    assert len(lone) == 1, "frame 14's key (7, 8) differs from both neighbours"
+    assert lone[0].instance_ids == (7,) and lone[0].dropped_ids == (8,)
+    assert any("lacks 8" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")

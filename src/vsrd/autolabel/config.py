@@ -291,6 +291,10 @@ class RobustConfig:
     min_track_frames: int = 1
     """Ids visible in fewer frames are dropped from the group keys
     (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
+    max_mask_gap: int = 0
+    """An id missing in at most this many consecutive frames between frames where it has a mask
+    counts as present for the group keys and co-visibility
+    (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)
@@ -377,13 +381,13 @@ def robust_preset() -> AutolabelConfig:
     """``fast`` with every robust piece on, for segmenter masks and odometry poses
     (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
     unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
-    than 3 frames dropped from the group keys, view-consistency confidence. Not the default:
+    than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled, view-consistency confidence. Not the default:
     the full-loop bench could run only one target per data set on the shared CPU."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
-        confidence="view-consistency",
+        max_mask_gap=2, confidence="view-consistency",
     ))
 
 

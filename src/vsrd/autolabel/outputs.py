@@ -95,6 +95,7 @@ def target_record(
         "source_frames": list(target.source_frames),
         "instance_ids": list(target.instance_ids),
         "dropped_ids": list(target.dropped_ids),
+        "gap_filled_ids": list(target.gap_filled_ids),
         "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),
         "boxes": [
             {

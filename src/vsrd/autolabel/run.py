@@ -169,7 +169,8 @@ def plan_targets(
     """This shard's targets (see :func:`select_targets`) and the groups skipped."""
     ids = visible_ids_by_frame(sequence, config.targets)
     targets, skipped = find_targets(ids, config.targets, sequence.name,
-                                    min_track_frames=config.robust.min_track_frames)
+                                    min_track_frames=config.robust.min_track_frames,
+                                    max_mask_gap=config.robust.max_mask_gap)
     mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
 

@@ -9,11 +9,17 @@ Pipeline, all on 2D instance masks only (never 3D ground truth):
    frames than that (a segmenter glitch: a one-frame blob, a flickering false positive) is
    dropped from every frame's key, so it cannot split a group and cost its other cars their
    labels; the drop is logged at WARNING and listed in the target.
-4. :func:`group_frames`: consecutive frames with the same tuple of visible ids form a group; the
-   middle frame of a group is its target, the others receive the target's boxes by the poses.
-5. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
+4. :func:`fill_gaps` (off unless ``max_mask_gap > 0``): an id missing in at most that many
+   consecutive frames between two frames where it is visible (a missed mask, a small car
+   flickering at the visibility threshold) counts as present there, so its flicker cannot split
+   the group; logged at WARNING and listed in the target.
+5. :func:`group_frames`: consecutive frames with the same tuple of (gap-filled) ids form a group;
+   the middle frame of a group is its target (with gaps filled: the frame nearest the middle
+   where every key id has a mask, :func:`pick_target`), the others receive the target's boxes by
+   the poses.
+6. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
    at least ``eta`` of the target's instances.
-6. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
+7. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
 """
 
 from __future__ import annotations
@@ -41,8 +47,11 @@ class Target:
             boxes; sorted.
         source_frames: supervising frames other than the target; sorted.
         instance_ids: the target's visible instance ids, sorted.
-        dropped_ids: ids visible in some frame of the group but dropped from its key as too
-            short-lived (:func:`drop_short_tracks`), sorted; they get no label.
+        dropped_ids: ids visible in some frame of the group that get no label, sorted: dropped
+            from its key as too short-lived (:func:`drop_short_tracks`), or key ids without a
+            mask in any frame of the group the target could be (:func:`pick_target`).
+        gap_filled_ids: key ids whose mask is missing in some group frames, counted present
+            there by :func:`fill_gaps`, sorted; they are labeled (from the target's masks).
     """
 
     sequence: str
@@ -51,6 +60,7 @@ class Target:
     source_frames: tuple[int, ...]
     instance_ids: tuple[int, ...]
     dropped_ids: tuple[int, ...] = ()
+    gap_filled_ids: tuple[int, ...] = ()
 
     @property
     def view_frames(self) -> tuple[int, ...]:
@@ -169,6 +179,47 @@ def drop_short_tracks(
     return kept, dropped
 
 
+def fill_gaps(
+    ids_by_frame: dict[int, tuple[int, ...]], max_gap: int
+) -> tuple[dict[int, tuple[int, ...]], dict[int, list[int]]]:
+    """Count an id as present in every run of at most ``max_gap`` consecutive frames (in the
+    given order) where it is missing between two frames where it is visible.
+
+    Returns:
+        ``(filled, gaps)``: the ids per frame with the gaps filled (same frames, same order,
+        sorted tuples), and for each id that had a gap filled the frames filled.
+
+    >>> fill_gaps({0: (1, 2), 1: (1,), 2: (1, 2), 3: (1,), 4: (1,), 5: (1,), 6: (1, 2)}, 2)
+    ({0: (1, 2), 1: (1, 2), 2: (1, 2), 3: (1,), 4: (1,), 5: (1,), 6: (1, 2)}, {2: [1]})
+    """
+    frames = list(ids_by_frame)
+    filled = {frame: set(ids) for frame, ids in ids_by_frame.items()}
+    gaps: dict[int, list[int]] = {}
+    if max_gap > 0:
+        position = {frame: index for index, frame in enumerate(frames)}
+        for instance_id, seen in track_frames(ids_by_frame).items():
+            indices = [position[frame] for frame in seen]
+            for before, after in zip(indices, indices[1:]):
+                if 1 < after - before <= max_gap + 1:
+                    for index in range(before + 1, after):
+                        filled[frames[index]].add(instance_id)
+                        gaps.setdefault(instance_id, []).append(frames[index])
+    return {frame: tuple(sorted(ids)) for frame, ids in filled.items()}, gaps
+
+
+def pick_target(group: tuple[int, ...], key: tuple[int, ...], visible: dict[int, tuple[int, ...]]) -> int:
+    """The target frame of a group with key ``key``: the frame nearest the group's middle (the
+    earlier one on a tie) where every key id has a mask (``visible``), else where the most do.
+
+    >>> pick_target((0, 1, 2, 3, 4), (1, 2), {0: (1, 2), 1: (1,), 2: (1,), 3: (1, 2), 4: (1, 2)})
+    3
+    """
+    centre = (len(group) - 1) // 2
+    order = sorted(range(len(group)), key=lambda index: (abs(index - centre), index))
+    present = lambda frame: len(set(key) & set(visible[frame]))  # noqa: E731
+    return group[max(order, key=lambda index: (present(group[index]), -order.index(index)))]
+
+
 def group_frames(ids_by_frame: dict[int, tuple[int, ...]]) -> list[tuple[int, ...]]:
     """Runs of consecutive frames (in the given order) with the same non-empty tuple of ids.
 
@@ -233,6 +284,7 @@ def find_targets(
     config: TargetConfig,
     sequence_name: str,
     min_track_frames: int = 1,
+    max_mask_gap: int = 0,
 ) -> tuple[list[Target], list[SkippedTarget]]:
     """All targets of a sequence and the groups skipped for lack of sources.
 
@@ -241,6 +293,9 @@ def find_targets(
         min_track_frames: ids visible in fewer frames are dropped from the group keys and the
             co-visibility counts (:func:`drop_short_tracks`), each drop logged at WARNING;
             1 (the released code) drops nothing.
+        max_mask_gap: gaps of up to this many frames in an id's masks are filled for the group
+            keys and the co-visibility counts (:func:`fill_gaps`), each logged at WARNING;
+            0 (the released code) fills nothing.
     """
     original = ids_by_frame
     ids_by_frame, dropped = drop_short_tracks(ids_by_frame, min_track_frames)
@@ -251,9 +306,26 @@ def find_targets(
             ", ".join(map(str, frames[:8])) + (", ..." if len(frames) > 8 else ""),
             min_track_frames,
         )
+    visible = ids_by_frame
+    ids_by_frame, gaps = fill_gaps(visible, max_mask_gap)
+    for instance_id, frames in gaps.items():
+        log.warning(
+            "%s: instance %d has no mask in %d frame(s) (%s) between frames where it has one: "
+            "counted present for the group keys (max_mask_gap=%d)", sequence_name, instance_id,
+            len(frames), ", ".join(map(str, frames[:8])) + (", ..." if len(frames) > 8 else ""),
+            max_mask_gap,
+        )
     targets, skipped = [], []
     for group in group_frames(ids_by_frame):
-        target_frame = middle(group)
+        key = ids_by_frame[group[0]]
+        target_frame = pick_target(group, key, visible)
+        missing = sorted(set(key) - set(visible[target_frame]))
+        if missing:
+            log.warning(
+                "%s: group of frames %d..%d: no frame has a mask of every key id; target %d "
+                "lacks %s, which get no label", sequence_name, group[0], group[-1], target_frame,
+                ", ".join(map(str, missing)),
+            )
         window = covisibility_window(ids_by_frame, target_frame, config.covisibility)
         if len(window) < config.num_sources:
             skipped.append(SkippedTarget(
@@ -261,14 +333,16 @@ def find_targets(
                 f"only {len(window)} co-visible source frames (need {config.num_sources})",
             ))
             continue
+        short = {i for frame in group for i in original[frame]} & set(dropped)
         targets.append(Target(
             sequence=sequence_name,
             target_frame=target_frame,
             group_frames=group,
             source_frames=tuple(spread_evenly(window, config.num_sources)),
-            instance_ids=ids_by_frame[target_frame],
-            dropped_ids=tuple(sorted(
-                {i for frame in group for i in original[frame]} & set(dropped)
+            instance_ids=tuple(i for i in key if i in visible[target_frame]),
+            dropped_ids=tuple(sorted(short | set(missing))),
+            gap_filled_ids=tuple(sorted(
+                i for i in key if i not in missing and any(i not in visible[f] for f in group)
             )),
         ))
     return targets, skipped
