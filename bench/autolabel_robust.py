@@ -2,16 +2,19 @@
 
 Usage (resumable: finished targets are skipped on rerun)::
 
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust --prepare   # the data sets
     python bench/autolabel_robust.py --work /tmp/vsrd-robust [--data exact pose ...] \
-        [--targets 6] [--configs old new] [--threads 1]
+        [--targets 6] [--configs old new +weights ...] [--threads 1]
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust --table
 
 Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see ``DATA``):
 
-1. generate the sequence unless it exists;
+1. generate the sequence unless it exists (``vsrd synth``'s own noise options, ``DATA``);
 2. label ``--targets`` targets spread evenly over the sequence with each configuration
-   (``CONFIGS``; each plans its own targets, so a configuration whose grouping loses frames
-   loses their labels);
-3. evaluate both on the union of both runs' group frames (ground truth by
+   (``CONFIGS``: ``old`` = ``fast``, ``new`` = ``robust``, ``+piece`` = ``fast`` with one robust
+   piece on; each plans its own targets);
+3. evaluate each on its own targets' group frames, and report the share of the sequence its
+   whole plan labels (a grouping that loses groups loses that share) (ground truth by
    ``frame_ground_truth`` with the true poses, read only here): AP40 at 0.5 of static cars,
    BEV and 3D, Easy / Hard; median BEV IoU of the static and of the moving cars' labels
    (predictions paired with GT by :func:`vsrd.calibration.match_labels`); Spearman of confidence
@@ -25,13 +28,13 @@ import argparse
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, fast_preset, robust_preset
+from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset, robust_preset
 from vsrd.autolabel.run import (
     label_path,
     label_target,
@@ -74,8 +77,22 @@ DATA = {
 generator's own pose / mask noise options."""
 
 
-CONFIGS = {"old": fast_preset, "new": robust_preset}
-"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece)."""
+def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
+    """The ``fast`` preset with some :class:`RobustConfig` fields set (one piece of the ablation)."""
+    return lambda: dataclasses.replace(fast_preset(), robust=RobustConfig(**pieces))
+
+
+CONFIGS = {
+    "old": fast_preset,
+    "new": robust_preset,
+    "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
+    "+unknown": fast_with(missing_mask_unknown=True),
+    "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
+    "+groups": fast_with(min_track_frames=3, max_mask_gap=2),
+    "+confidence": fast_with(confidence="view-consistency"),
+}
+"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece);
+``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation)."""
 
 
 def frame_truth(sequence, ground_truth, true_poses, frames):
@@ -179,7 +196,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-robust"))
     parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--configs", nargs="+", default=["old", "new"], choices=list(CONFIGS))
     parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
@@ -196,7 +213,8 @@ def main() -> None:
         for path in sorted(args.work.glob("report-*.json")):
             part = json.loads(path.read_text())
             merged.update({k: part[k] for k in ("date", "machine", "targets")})
-            merged["data"].update(part["data"])
+            for data, entry in part["data"].items():  # a later (longer-named) report wins
+                merged["data"].setdefault(data, {}).update(entry)
         merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
         print_table(merged)
         return
@@ -221,23 +239,29 @@ def main() -> None:
             out = args.work / f"{data}-{name}"
             runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
                                            label=not args.finished_only, ids=ids))
-        covered = [{f for r in records for f in r["group_frames"]} for _, records, _, _ in runs.values()]
-        # A cut-short run compares the configurations on the frames both have labeled.
-        frames = sorted(set.intersection(*covered) if args.finished_only else set.union(*covered))
-        if not frames:
-            print(f"{data}: no frame labeled by every configuration yet", flush=True)
-            continue
-        truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
+        all_ids = visible_ids_by_frame(sequence, fast_preset().targets)
         entry = {}
         for name, (out, records, skipped, seconds) in runs.items():
-            records = [r for r in records if set(r["group_frames"]) <= set(frames)]
+            # Each configuration on the frames its own targets label (plans differ once the
+            # grouping differs); "labeled share" says how much of the sequence its full plan covers.
+            frames = sorted({f for r in records for f in r["group_frames"]})
+            if not frames:
+                print(f"{data} {name}: no target finished yet", flush=True)
+                continue
+            robust = CONFIGS[name]().robust
+            planned, _ = find_targets(all_ids, fast_preset().targets, sequence.name,
+                                      min_track_frames=robust.min_track_frames,
+                                      max_mask_gap=robust.max_mask_gap)
+            truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {
                 "targets": [r["target_frame"] for r in records],
                 "boxes": sum(len(r["boxes"]) for r in records),
                 "frames": len(frames),
+                "labeled_share": len({f for t in planned for f in t.group_frames}) / len(all_ids),
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
+                "gap_filled_ids": sorted({i for r in records for i in r.get("gap_filled_ids", [])}),
                 "seconds": seconds,
                 **evaluate(truth, moving, out, sequence.name, frames),
                 "bias": bias_summary(errors),
@@ -245,7 +269,9 @@ def main() -> None:
             (out / "box_errors.json").write_text(json.dumps(errors, indent=1))
         report["data"][data] = entry
         print(json.dumps({data: entry}, indent=1), flush=True)
-    path = args.report or args.work / f"report-{'-'.join(args.data)}.json"
+    if args.prepare:
+        return
+    path = args.report or args.work / f"report-{'-'.join(args.data)}-{'-'.join(args.configs)}.json"
     path.write_text(json.dumps(report, indent=1))
     print_table(report)
 
@@ -255,9 +281,9 @@ def print_table(report: dict) -> None:
     num = lambda v, f=".2f": "-" if v is None else format(v, f)  # noqa: E731
     print(f"\n{report['machine']}, {report['date']}, up to {report['targets']} targets per row\n")
     print("| data | config | targets (boxes) | frames | static BEV@0.5 E/H | static 3D@0.5 E/H | "
-          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | "
+          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | labeled share | "
           "near (< 10 m) yaw > 30 deg | median length error |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for data, entry in report["data"].items():
         for name, r in entry.items():
             bias = r["bias"]
@@ -265,6 +291,7 @@ def print_table(report: dict) -> None:
                   f"{cell(r['static_ap']['bev'])} | {cell(r['static_ap']['3d'])} | "
                   f"{num(r['median_bev_iou_static'])} / {num(r['median_bev_iou_moving'])} | "
                   f"{num(r['spearman'])} | {r['skipped_groups']} / {len(r['dropped_ids'])} | "
+                  f"{num(r.get('labeled_share'), '.0%')} | "
                   f"{num(bias['near_yaw_over_30'], '.0%')} of {bias['near_boxes']} | "
                   f"{num(bias['median_length_error'], '+.2f')} m |")
 
