@@ -46,6 +46,7 @@ from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
 from vsrd.data.synthetic_config import SEGMENTER_MASK_NOISE
@@ -95,10 +96,13 @@ CONFIGS = {
 ``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation)."""
 
 
-def frame_truth(sequence, ground_truth, true_poses, frames):
+def frame_truth(exact_sequence, ground_truth, true_poses, frames):
+    """GT labels and moving flags of ``frames``: every car with a mask in the *exact* instance
+    maps (the noise-free twin of the same scene; a noisy map's missed, switched or merged ids
+    would drop cars from the ground truth and flatter the labels), by the true poses."""
     truth, moving = [], []
     for frame in frames:
-        labels, flags, _ = frame_ground_truth(sequence, ground_truth, frame, true_poses.get(frame))
+        labels, flags, _ = frame_ground_truth(exact_sequence, ground_truth, frame, true_poses.get(frame))
         truth.append(labels)
         moving.append(flags)
     return truth, moving
@@ -221,7 +225,9 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
-    for data in args.data:
+    data_sets = args.data if args.prepare or "exact" in args.data else ["exact", *args.data]
+    exact_sequence = None
+    for data in data_sets:
         synth = DATA[data]
         root = args.work / "data" / data
         ready = root / "bench-ready"  # written last: a killed generation is redone
@@ -231,6 +237,13 @@ def main() -> None:
         if args.prepare:
             continue
         sequence = read_kitti360(root, synth.sequence_name)
+        if data == "exact":
+            exact_sequence = sequence  # the ground truth's masks for every data set (same scene)
+        if data not in args.data:
+            continue
+        same_scene = boxes_xml_path(root, synth.sequence_name).read_bytes() == boxes_xml_path(
+            args.work / "data" / "exact", synth.sequence_name).read_bytes()
+        assert same_scene, f"{data}: not the exact data set's scene; its ground truth needs its masks"
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
         runs = {}
@@ -252,7 +265,7 @@ def main() -> None:
             planned, _ = find_targets(all_ids, fast_preset().targets, sequence.name,
                                       min_track_frames=robust.min_track_frames,
                                       max_mask_gap=robust.max_mask_gap)
-            truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
+            truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {
                 "targets": [r["target_frame"] for r in records],

@@ -165,6 +165,9 @@ def test_view_consistency_confidence_ranks_a_box_seen_in_few_views_lower():
     assert float(confidence[0]) == pytest.approx(1.0)
     assert float(confidence[1]) == pytest.approx(0.5)  # IoU 1 x (2 / 8) ** 0.5
     assert 0.5 < float(confidence[2]) < float(confidence[0])
+    quarter = view_consistency_confidence(projected, valid.repeat(1, 3), masks, seen, visible_power=0.25)
+    assert float(quarter[1]) == pytest.approx(0.25**0.25), "IoU 1 x (2 / 8) ** 0.25"
+    assert RobustConfig().confidence_visible_power == 0.25
     never = view_consistency_confidence(projected, valid.repeat(1, 3), masks,
                                         torch.zeros(8, 3, dtype=torch.bool))
     assert never.tolist() == [0.0, 0.0, 0.0]

@@ -299,6 +299,9 @@ class RobustConfig:
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)
     (:mod:`vsrd.autolabel.view_confidence`)."""
+    confidence_visible_power: float = 0.25
+    """"view-consistency": the exponent of the share of views with a mask (0.5 before the
+    segmenter-noise bench: a missed mask then costs a right box too much)."""
 
 
 @dataclass(frozen=True)

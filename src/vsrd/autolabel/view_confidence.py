@@ -7,6 +7,7 @@ shows (no parallax), and where a car cut by the image border fits its clipped ma
 its depth. Here:
 
 ``C_n = mean_v IoU(proj_vn, mask_vn) * (seen_n / V) ** visible_power``
+(``visible_power`` = ``robust.confidence_visible_power``, 0.25)
 
 over the ``V`` views given (the target's optimisation views and its group frames), the mean
 over the views where instance ``n`` has a mask (``seen_n`` of them): wide-baseline views expose
@@ -14,7 +15,9 @@ depth errors, and a car seen in few views (near, cut by the border, occluded) is
 Projected boxes may come from :func:`vsrd.autolabel.robust.clearance_projected_boxes`, so a
 right box is not marked down for the gap between a mask's bottom and the box's bottom corner.
 On exact synthetic data (55 boxes of 6 targets) Spearman with the BEV IoU at the target frame
-rose from 0.57 (paper) to 0.81 (bench/autolabel_robust.md).
+rose from 0.57 (paper) to 0.81 (bench/autolabel_robust.md). Under segmenter-like masks (missed
+masks of right boxes) the power 0.25 ranks better than 0.5: rescoring the same boxes offline,
+Spearman 0.53-0.71 -> 0.65-0.75 over five runs of 28-39 boxes (exact and segmenter + pose).
 """
 
 from __future__ import annotations
@@ -82,6 +85,7 @@ def score_view_consistency(
     column = {instance_id: c for c, instance_id in enumerate(views.instance_ids)}
     columns = torch.tensor([column[i] for i in instance_ids], dtype=torch.long)
     confidence = view_consistency_confidence(
-        projected, valid, views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns]
+        projected, valid, views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns],
+        visible_power=config.robust.confidence_visible_power,
     )
     return confidence.double().numpy()
