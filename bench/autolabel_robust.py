@@ -174,26 +174,29 @@ def bias_summary(rows: list[dict]) -> dict:
 
 
 def run_config(
-    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None
+    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None,
+    shard: tuple[int, int] = (0, 1),
 ) -> tuple[list, list, float]:
-    """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s).
-    With ``label`` False, only the targets already finished count (a cut-short run), and the
-    plan comes from the visible ids computed once (``ids``)."""
+    """Label ``count`` targets (spread evenly over ``shard`` of the plan) with ``config``;
+    returns (the records of every target finished in ``out``, from this run or an earlier one
+    with another shard; skipped groups; seconds). With ``label`` False, nothing is labeled and
+    the plan comes from the visible ids computed once (``ids``)."""
     if label:
-        targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
+        targets, skipped = plan_targets(sequence, config, shard=shard, max_targets=count, spread=True)
     else:
         planned, skipped = find_targets(ids, config.targets, sequence.name,
                                         min_track_frames=config.robust.min_track_frames,
                                         max_mask_gap=config.robust.max_mask_gap)
-        targets = select_targets(planned, (0, 1), count, spread=True)
-    records, started = [], time.perf_counter()
+        targets = select_targets(planned, shard, count, spread=True)
+    started = time.perf_counter()
     for target in targets:
         path = target_record_path(out, sequence.name, target.target_frame)
         if not path.is_file() and label:
             label_target(sequence, target, out, config)
-        if path.is_file():
-            records.append(json.loads(path.read_text()))
-    return records, skipped, time.perf_counter() - started
+    seconds = time.perf_counter() - started
+    folder = target_record_path(out, sequence.name, 0).parent
+    records = [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]
+    return records, skipped, seconds
 
 
 def main() -> None:
@@ -202,6 +205,10 @@ def main() -> None:
     parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
     parser.add_argument("--configs", nargs="+", default=["old", "new"], choices=list(CONFIGS))
     parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
+    parser.add_argument("--shard", type=int, nargs=2, default=[0, 1], metavar=("I", "N"),
+                        help="pick the targets from shard I of N of each plan (every N-th target "
+                             "from the I-th): a second run with another shard adds targets, and "
+                             "every finished target in the output folder is evaluated")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
     parser.add_argument("--finished-only", action="store_true",
@@ -251,7 +258,8 @@ def main() -> None:
         for name in args.configs:
             out = args.work / f"{data}-{name}"
             runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
-                                           label=not args.finished_only, ids=ids))
+                                           label=not args.finished_only, ids=ids,
+                                           shard=tuple(args.shard)))
         all_ids = visible_ids_by_frame(sequence, fast_preset().targets)
         entry = {}
         for name, (out, records, skipped, seconds) in runs.items():
@@ -284,7 +292,8 @@ def main() -> None:
         print(json.dumps({data: entry}, indent=1), flush=True)
     if args.prepare:
         return
-    path = args.report or args.work / f"report-{'-'.join(args.data)}-{'-'.join(args.configs)}.json"
+    shard = "" if args.shard == [0, 1] else f"-shard{args.shard[0]}of{args.shard[1]}"
+    path = args.report or args.work / f"report-{'-'.join(args.data)}-{'-'.join(args.configs)}{shard}.json"
     path.write_text(json.dumps(report, indent=1))
     print_table(report)
 
