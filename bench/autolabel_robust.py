@@ -84,7 +84,7 @@ def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
 
 
 CONFIGS = {
-    "old": fast_preset,
+    "old": fast_with(),
     "new": robust_preset,
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
     "+unknown": fast_with(missing_mask_unknown=True),
@@ -92,7 +92,8 @@ CONFIGS = {
     "+groups": fast_with(min_track_frames=3, max_mask_gap=2),
     "+confidence": fast_with(confidence="view-consistency"),
 }
-"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece);
+"""old = the ``fast`` preset with every robust piece off (``fast`` before this bench's decision);
+new = the ``robust`` preset (``fast`` + every robust piece);
 ``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation)."""
 
 

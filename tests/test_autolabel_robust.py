@@ -192,6 +192,7 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
 
     robust, fast = preset("robust"), fast_preset()
     assert dataclasses.replace(robust, robust=fast.robust, preset="fast") == fast
-    assert fast.robust == RobustConfig(), "fast stays the measured default"
+    assert fast.robust == RobustConfig(confidence="view-consistency"), (
+        "fast takes only the pieces the per-piece bench kept (docs/decisions.md)")
     assert robust.robust.ground_clearance > 0 and robust.robust.min_track_frames == 3
     assert robust.robust.confidence == "view-consistency" and robust.robust.max_mask_gap == 2

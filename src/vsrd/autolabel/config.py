@@ -369,7 +369,9 @@ def fast_preset() -> AutolabelConfig:
     boxes start from their masks; 512 rays per step of 16 + 16 samples inside the boxes grown
     by a few NeuS std; at most 500 steps (learning rates decay to 1/100, std and temperature
     anneal over them), usually stopped earlier by the motion test; no residual distance field
-    (it shapes the silhouette, not the box, and costs about 3x per step)."""
+    (it shapes the silhouette, not the box, and costs about 3x per step); the view-consistency
+    confidence (ranks labels by their error better than the paper's group IoU on exact and
+    noisy data, boxes unchanged: bench/autolabel_robust.md, docs/decisions.md)."""
     return AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=512),
@@ -377,6 +379,7 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
+        robust=RobustConfig(confidence="view-consistency"),
     )
 
 
