@@ -222,10 +222,10 @@ def main() -> None:
     args = parser.parse_args()
     if args.table:
         merged = {"data": {}}
-        for path in sorted(args.work.glob("report-*.json")):
+        for path in sorted(args.work.glob("report-*.json"), key=lambda p: p.stat().st_mtime):
             part = json.loads(path.read_text())
             merged.update({k: part[k] for k in ("date", "machine", "targets")})
-            for data, entry in part["data"].items():  # a later (longer-named) report wins
+            for data, entry in part["data"].items():  # a later report wins
                 merged["data"].setdefault(data, {}).update(entry)
         merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
         print_table(merged)
