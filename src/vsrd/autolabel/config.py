@@ -387,8 +387,9 @@ def robust_preset() -> AutolabelConfig:
     """``fast`` with every robust piece on, for segmenter masks and odometry poses
     (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
     unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
-    than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled, view-consistency confidence. Not the default:
-    the full-loop bench could run only one target per data set on the shared CPU."""
+    than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled,
+    view-consistency confidence (the one piece ``fast`` has too). Not the default: in the
+    per-piece bench only the confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
