@@ -147,6 +147,7 @@ def test_presets_differ_only_where_their_configs_differ():
     assert _differing_keys(paper, fast) == {
         "preset", "rays.rays_per_step", "render.coarse_samples", "render.fine_samples",
         "losses.use_residual", "optim.steps", "optim.warmup_steps", "optim.log_every", "fast",
+        "robust.confidence",  # fast takes the view-consistency confidence (docs/decisions.md)
     }
     assert _differing_keys(paper, quick) == {
         "preset", "targets.num_sources", "rays.rays_per_step", "residual.embedding_dim",
