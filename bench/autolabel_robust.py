@@ -2,16 +2,19 @@
 
 Usage (resumable: finished targets are skipped on rerun)::
 
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust --prepare   # the data sets
     python bench/autolabel_robust.py --work /tmp/vsrd-robust [--data exact pose ...] \
-        [--targets 6] [--configs old new] [--threads 1]
+        [--targets 6] [--configs old new +weights ...] [--threads 1]
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust --table
 
 Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see ``DATA``):
 
-1. generate the sequence unless it exists;
+1. generate the sequence unless it exists (``vsrd synth``'s own noise options, ``DATA``);
 2. label ``--targets`` targets spread evenly over the sequence with each configuration
-   (``CONFIGS``; each plans its own targets, so a configuration whose grouping loses frames
-   loses their labels);
-3. evaluate both on the union of both runs' group frames (ground truth by
+   (``CONFIGS``: ``old`` = ``fast``, ``new`` = ``robust``, ``+piece`` = ``fast`` with one robust
+   piece on; each plans its own targets);
+3. evaluate each on its own targets' group frames, and report the share of the sequence its
+   whole plan labels (a grouping that loses groups loses that share) (ground truth by
    ``frame_ground_truth`` with the true poses, read only here): AP40 at 0.5 of static cars,
    BEV and 3D, Easy / Hard; median BEV IoU of the static and of the moving cars' labels
    (predictions paired with GT by :func:`vsrd.calibration.match_labels`); Spearman of confidence
@@ -25,13 +28,13 @@ import argparse
 import dataclasses
 import json
 import time
-from dataclasses import dataclass
+from typing import Callable
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, fast_preset, robust_preset
+from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset, robust_preset
 from vsrd.autolabel.run import (
     label_path,
     label_target,
@@ -43,8 +46,10 @@ from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic_config import SEGMENTER_MASK_NOISE
 from vsrd.evaluation import evaluate_frames
 
 POSE_NOISE = dict(pose_noise_translation=0.05, pose_noise_rotation=0.2)
@@ -53,93 +58,52 @@ MILD_MASKS = dict(mask_morphology_px=2, mask_blur_px=1.0)
 """+-2 px morphology, 1 px blur (the issue's mild mask noise)."""
 
 
-@dataclass(frozen=True)
-class SegmenterLike:
-    """Bench-local stand-in for segmenter-like masks and drifting poses, applied to a written
-    sequence (until ``vsrd synth`` has its own options, issue 12's data side): each car mask
-    through a low-resolution mask head (area-downsampled by ``head_factor``, upsampled
-    bilinearly, thresholded at 0.5), missed with probability
-    ``miss_scale * exp(-area / miss_area)`` (small cars more often), ``blobs`` one-frame false
-    positive blobs with fresh ids, and a random-walk drift of the recorded poses
-    (``drift_translation`` m and ``drift_rotation`` degrees per frame and axis) on top of the
-    generator's per-frame noise. Labeling reads the result like any sequence."""
-
-    head_factor: int = 4
-    miss_scale: float = 0.5
-    miss_area: float = 1500.0
-    blobs: int = 3
-    drift_translation: float = 0.0
-    drift_rotation: float = 0.0
-    seed: int = 1
-
-
-def make_segmenter_like(root: Path, sequence_name: str, noise: SegmenterLike) -> None:
-    """Rewrite the instance maps (and, with drift, ``cam0_to_world.txt``) of a written sequence."""
-    import cv2
-    from scipy.spatial.transform import Rotation
-
-    rng = np.random.default_rng(noise.seed)
-    folder = root / "data_2d_semantics" / "train" / sequence_name / "image_00" / "instance"
-    files = sorted(folder.glob("*.png"))
-    blob_frames = set(rng.choice(len(files), size=min(noise.blobs, len(files)), replace=False).tolist())
-    for index, path in enumerate(files):
-        values = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-        height, width = values.shape
-        out = np.where(values // 1000 == 26, 0, values).astype(values.dtype)
-        for value in np.unique(values):
-            if value // 1000 != 26 or value % 1000 == 0:
-                continue
-            mask = values == value
-            if rng.random() < noise.miss_scale * np.exp(-mask.sum() / noise.miss_area):
-                continue
-            small = cv2.resize(mask.astype(np.float32), (width // noise.head_factor,
-                               height // noise.head_factor), interpolation=cv2.INTER_AREA)
-            head = cv2.resize(small, (width, height), interpolation=cv2.INTER_LINEAR) >= 0.5
-            out[head & (out == 0)] = value
-        if index in blob_frames:
-            centre = (int(rng.integers(100, width - 100)), int(rng.integers(150, height - 40)))
-            blob = np.zeros((height, width), np.uint8)
-            cv2.ellipse(blob, centre, (30, 18), 0, 0, 360, 1, -1)
-            out[(blob > 0) & (values // 1000 != 26)] = 26 * 1000 + 900 + index % 90
-        cv2.imwrite(str(path), out)
-    if noise.drift_translation > 0 or noise.drift_rotation > 0:
-        poses = root / "data_poses" / sequence_name / "cam0_to_world.txt"
-        rows = [line.split() for line in poses.read_text().splitlines() if line.strip()]
-        walk_t, walk_r, lines = np.zeros(3), np.zeros(3), []
-        for row in rows:
-            walk_t = walk_t + rng.normal(0, noise.drift_translation, 3)
-            walk_r = walk_r + rng.normal(0, np.radians(noise.drift_rotation), 3)
-            pose = np.array(row[1:], dtype=float).reshape(4, 4)
-            drift = np.eye(4)
-            drift[:3, :3] = Rotation.from_rotvec(walk_r).as_matrix()
-            drift[:3, 3] = walk_t
-            pose = drift @ pose
-            lines.append(" ".join([row[0], *(f"{v:.12g}" for v in pose.reshape(-1))]))
-        poses.write_text("\n".join(lines) + "\n")
+SEGMENTER = SEGMENTER_MASK_NOISE
+"""``vsrd synth --mask-noise segmenter``: a 28x28 mask head, 1.5 px smooth boundary jitter, masks
+missed with probability exp(-area / 250 px), id switches and splits (1 % per car and frame),
+0.3 false-positive blobs per frame, touching neighbours merged 30 % of the time."""
+DRIFT = dict(pose_drift_translation=0.01, pose_drift_rotation=0.02)
+"""A random walk of 1 cm and 0.02 degrees per frame and axis on top of the per-frame noise."""
 
 
 DATA = {
-    "exact": (SynthConfig(progress=False), None),
-    "pose": (SynthConfig(progress=False, **POSE_NOISE), None),
-    "mild-masks": (SynthConfig(progress=False, **MILD_MASKS), None),
-    "pose+mild-masks": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), None),
-    "segmenter": (SynthConfig(progress=False, **MILD_MASKS), SegmenterLike()),
-    "segmenter+pose": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE), SegmenterLike()),
-    "segmenter+pose+drift": (SynthConfig(progress=False, **MILD_MASKS, **POSE_NOISE),
-                             SegmenterLike(drift_translation=0.01, drift_rotation=0.02)),
+    "exact": SynthConfig(progress=False),
+    "pose": SynthConfig(progress=False, **POSE_NOISE),
+    "mild-masks": SynthConfig(progress=False, **MILD_MASKS),
+    "segmenter": SynthConfig(progress=False, **SEGMENTER),
+    "segmenter+pose": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE),
+    "segmenter+pose+drift": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE, **DRIFT),
 }
-"""The bench sequences: the default scene (60 frames, 1408x376, seed 0) with (generator)
-pose / mask noise and (bench stand-in) segmenter-like masks and pose drift."""
+"""The bench sequences: the default ``vsrd synth`` scene (60 frames, 1408x376, seed 0) with the
+generator's own pose / mask noise options."""
 
 
-CONFIGS = {"old": fast_preset, "new": robust_preset}
-"""old = the ``fast`` preset; new = the ``robust`` preset (``fast`` + every robust piece)."""
+def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
+    """The ``fast`` preset with some :class:`RobustConfig` fields set (one piece of the ablation)."""
+    return lambda: dataclasses.replace(fast_preset(), robust=RobustConfig(**pieces))
 
 
-def frame_truth(sequence, ground_truth, true_poses, frames):
+CONFIGS = {
+    "old": fast_with(),
+    "new": robust_preset,
+    "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
+    "+unknown": fast_with(missing_mask_unknown=True),
+    "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
+    "+groups": fast_with(min_track_frames=3, max_mask_gap=2),
+    "+confidence": fast_with(confidence="view-consistency"),
+}
+"""old = the ``fast`` preset with every robust piece off (``fast`` before this bench's decision);
+new = the ``robust`` preset (``fast`` + every robust piece);
+``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation)."""
+
+
+def frame_truth(exact_sequence, ground_truth, true_poses, frames):
+    """GT labels and moving flags of ``frames``: every car with a mask in the *exact* instance
+    maps (the noise-free twin of the same scene; a noisy map's missed, switched or merged ids
+    would drop cars from the ground truth and flatter the labels), by the true poses."""
     truth, moving = [], []
     for frame in frames:
-        labels, flags, _ = frame_ground_truth(sequence, ground_truth, frame, true_poses.get(frame))
+        labels, flags, _ = frame_ground_truth(exact_sequence, ground_truth, frame, true_poses.get(frame))
         truth.append(labels)
         moving.append(flags)
     return truth, moving
@@ -211,63 +175,83 @@ def bias_summary(rows: list[dict]) -> dict:
 
 
 def run_config(
-    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None
+    sequence, config: AutolabelConfig, count: int, out: Path, label: bool = True, ids=None,
+    shard: tuple[int, int] = (0, 1),
 ) -> tuple[list, list, float]:
-    """Label ``count`` targets (spread evenly) with ``config``; returns (records, skipped, s).
-    With ``label`` False, only the targets already finished count (a cut-short run), and the
-    plan comes from the visible ids computed once (``ids``)."""
+    """Label ``count`` targets (spread evenly over ``shard`` of the plan) with ``config``;
+    returns (the records of every target finished in ``out``, from this run or an earlier one
+    with another shard; skipped groups; seconds). With ``label`` False, nothing is labeled and
+    the plan comes from the visible ids computed once (``ids``)."""
     if label:
-        targets, skipped = plan_targets(sequence, config, max_targets=count, spread=True)
+        targets, skipped = plan_targets(sequence, config, shard=shard, max_targets=count, spread=True)
     else:
         planned, skipped = find_targets(ids, config.targets, sequence.name,
-                                        min_track_frames=config.robust.min_track_frames)
-        targets = select_targets(planned, (0, 1), count, spread=True)
-    records, started = [], time.perf_counter()
+                                        min_track_frames=config.robust.min_track_frames,
+                                        max_mask_gap=config.robust.max_mask_gap)
+        targets = select_targets(planned, shard, count, spread=True)
+    started = time.perf_counter()
     for target in targets:
         path = target_record_path(out, sequence.name, target.target_frame)
         if not path.is_file() and label:
             label_target(sequence, target, out, config)
-        if path.is_file():
-            records.append(json.loads(path.read_text()))
-    return records, skipped, time.perf_counter() - started
+    seconds = time.perf_counter() - started
+    folder = target_record_path(out, sequence.name, 0).parent
+    records = [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]
+    return records, skipped, seconds
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-robust"))
     parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
-    parser.add_argument("--configs", nargs="+", default=list(CONFIGS), choices=list(CONFIGS))
+    parser.add_argument("--configs", nargs="+", default=["old", "new"], choices=list(CONFIGS))
     parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
+    parser.add_argument("--shard", type=int, nargs=2, default=[0, 1], metavar=("I", "N"),
+                        help="pick the targets from shard I of N of each plan (every N-th target "
+                             "from the I-th): a second run with another shard adds targets, and "
+                             "every finished target in the output folder is evaluated")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
     parser.add_argument("--finished-only", action="store_true",
                         help="evaluate the targets already labeled; label nothing")
+    parser.add_argument("--prepare", action="store_true",
+                        help="only generate the data sets (one process, before the labeling runs)")
     parser.add_argument("--table", action="store_true",
                         help="only print one table of every WORK/report-*.json (runs split over "
                              "processes, one per data set)")
     args = parser.parse_args()
     if args.table:
         merged = {"data": {}}
-        for path in sorted(args.work.glob("report-*.json")):
+        for path in sorted(args.work.glob("report-*.json"), key=lambda p: p.stat().st_mtime):
             part = json.loads(path.read_text())
             merged.update({k: part[k] for k in ("date", "machine", "targets")})
-            merged["data"].update(part["data"])
+            for data, entry in part["data"].items():  # a later report wins
+                merged["data"].setdefault(data, {}).update(entry)
         merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
         print_table(merged)
         return
     torch.set_num_threads(args.threads)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
-    for data in args.data:
-        synth, segmenter = DATA[data]
+    data_sets = args.data if args.prepare or "exact" in args.data else ["exact", *args.data]
+    exact_sequence = None
+    for data in data_sets:
+        synth = DATA[data]
         root = args.work / "data" / data
         ready = root / "bench-ready"  # written last: a killed generation is redone
         if not ready.is_file():
-            generate_sequence(root, synth)
-            if segmenter is not None:
-                make_segmenter_like(root, synth.sequence_name, segmenter)
+            generate_sequence(root, dataclasses.replace(synth, workers=1))
             ready.write_text("ok\n")
+        if args.prepare:
+            continue
         sequence = read_kitti360(root, synth.sequence_name)
+        if data == "exact":
+            exact_sequence = sequence  # the ground truth's masks for every data set (same scene)
+        if data not in args.data:
+            continue
+        same_scene = boxes_xml_path(root, synth.sequence_name).read_bytes() == boxes_xml_path(
+            args.work / "data" / "exact", synth.sequence_name).read_bytes()
+        assert same_scene, f"{data}: not the exact data set's scene; its ground truth needs its masks"
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only
         runs = {}
@@ -275,24 +259,31 @@ def main() -> None:
         for name in args.configs:
             out = args.work / f"{data}-{name}"
             runs[name] = (out, *run_config(sequence, CONFIGS[name](), args.targets, out,
-                                           label=not args.finished_only, ids=ids))
-        covered = [{f for r in records for f in r["group_frames"]} for _, records, _, _ in runs.values()]
-        # A cut-short run compares the configurations on the frames both have labeled.
-        frames = sorted(set.intersection(*covered) if args.finished_only else set.union(*covered))
-        if not frames:
-            print(f"{data}: no frame labeled by every configuration yet", flush=True)
-            continue
-        truth, moving = frame_truth(sequence, ground_truth, true_poses, frames)
+                                           label=not args.finished_only, ids=ids,
+                                           shard=tuple(args.shard)))
+        all_ids = visible_ids_by_frame(sequence, fast_preset().targets)
         entry = {}
         for name, (out, records, skipped, seconds) in runs.items():
-            records = [r for r in records if set(r["group_frames"]) <= set(frames)]
+            # Each configuration on the frames its own targets label (plans differ once the
+            # grouping differs); "labeled share" says how much of the sequence its full plan covers.
+            frames = sorted({f for r in records for f in r["group_frames"]})
+            if not frames:
+                print(f"{data} {name}: no target finished yet", flush=True)
+                continue
+            robust = CONFIGS[name]().robust
+            planned, _ = find_targets(all_ids, fast_preset().targets, sequence.name,
+                                      min_track_frames=robust.min_track_frames,
+                                      max_mask_gap=robust.max_mask_gap)
+            truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {
                 "targets": [r["target_frame"] for r in records],
                 "boxes": sum(len(r["boxes"]) for r in records),
                 "frames": len(frames),
+                "labeled_share": len({f for t in planned for f in t.group_frames}) / len(all_ids),
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
+                "gap_filled_ids": sorted({i for r in records for i in r.get("gap_filled_ids", [])}),
                 "seconds": seconds,
                 **evaluate(truth, moving, out, sequence.name, frames),
                 "bias": bias_summary(errors),
@@ -300,7 +291,10 @@ def main() -> None:
             (out / "box_errors.json").write_text(json.dumps(errors, indent=1))
         report["data"][data] = entry
         print(json.dumps({data: entry}, indent=1), flush=True)
-    path = args.report or args.work / f"report-{'-'.join(args.data)}.json"
+    if args.prepare:
+        return
+    shard = "" if args.shard == [0, 1] else f"-shard{args.shard[0]}of{args.shard[1]}"
+    path = args.report or args.work / f"report-{'-'.join(args.data)}-{'-'.join(args.configs)}{shard}.json"
     path.write_text(json.dumps(report, indent=1))
     print_table(report)
 
@@ -310,9 +304,9 @@ def print_table(report: dict) -> None:
     num = lambda v, f=".2f": "-" if v is None else format(v, f)  # noqa: E731
     print(f"\n{report['machine']}, {report['date']}, up to {report['targets']} targets per row\n")
     print("| data | config | targets (boxes) | frames | static BEV@0.5 E/H | static 3D@0.5 E/H | "
-          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | "
+          "median BEV IoU static / moving | Spearman | skipped groups / dropped ids | labeled share | "
           "near (< 10 m) yaw > 30 deg | median length error |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for data, entry in report["data"].items():
         for name, r in entry.items():
             bias = r["bias"]
@@ -320,6 +314,7 @@ def print_table(report: dict) -> None:
                   f"{cell(r['static_ap']['bev'])} | {cell(r['static_ap']['3d'])} | "
                   f"{num(r['median_bev_iou_static'])} / {num(r['median_bev_iou_moving'])} | "
                   f"{num(r['spearman'])} | {r['skipped_groups']} / {len(r['dropped_ids'])} | "
+                  f"{num(r.get('labeled_share'), '.0%')} | "
                   f"{num(bias['near_yaw_over_30'], '.0%')} of {bias['near_boxes']} | "
                   f"{num(bias['median_length_error'], '+.2f')} m |")
 

@@ -165,6 +165,9 @@ def test_view_consistency_confidence_ranks_a_box_seen_in_few_views_lower():
     assert float(confidence[0]) == pytest.approx(1.0)
     assert float(confidence[1]) == pytest.approx(0.5)  # IoU 1 x (2 / 8) ** 0.5
     assert 0.5 < float(confidence[2]) < float(confidence[0])
+    quarter = view_consistency_confidence(projected, valid.repeat(1, 3), masks, seen, visible_power=0.25)
+    assert float(quarter[1]) == pytest.approx(0.25**0.25), "IoU 1 x (2 / 8) ** 0.25"
+    assert RobustConfig().confidence_visible_power == 0.25
     never = view_consistency_confidence(projected, valid.repeat(1, 3), masks,
                                         torch.zeros(8, 3, dtype=torch.bool))
     assert never.tolist() == [0.0, 0.0, 0.0]
@@ -179,6 +182,7 @@ def test_paper_preset_keeps_every_robust_piece_off():
         assert robust.view_weighting == "none" and not robust.missing_mask_unknown
         assert robust.ground_clearance == 0.0 and not robust.fill_under_body
         assert robust.min_track_frames == 1 and robust.confidence == "paper"
+        assert robust.max_mask_gap == 0
 
 
 def test_robust_preset_is_fast_plus_the_robust_pieces():
@@ -188,6 +192,7 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
 
     robust, fast = preset("robust"), fast_preset()
     assert dataclasses.replace(robust, robust=fast.robust, preset="fast") == fast
-    assert fast.robust == RobustConfig(), "fast stays the measured default"
+    assert fast.robust == RobustConfig(confidence="view-consistency"), (
+        "fast takes only the pieces the per-piece bench kept (docs/decisions.md)")
     assert robust.robust.ground_clearance > 0 and robust.robust.min_track_frames == 3
-    assert robust.robust.confidence == "view-consistency"
+    assert robust.robust.confidence == "view-consistency" and robust.robust.max_mask_gap == 2

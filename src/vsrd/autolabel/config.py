@@ -296,10 +296,17 @@ class RobustConfig:
     min_track_frames: int = 1
     """Ids visible in fewer frames are dropped from the group keys
     (:func:`vsrd.autolabel.targets.drop_short_tracks`); 1 = the released rule."""
+    max_mask_gap: int = 0
+    """An id missing in at most this many consecutive frames between frames where it has a mask
+    counts as present for the group keys and co-visibility
+    (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)
     (:mod:`vsrd.autolabel.view_confidence`)."""
+    confidence_visible_power: float = 0.25
+    """"view-consistency": the exponent of the share of views with a mask (0.5 before the
+    segmenter-noise bench: a missed mask then costs a right box too much)."""
 
 
 @dataclass(frozen=True)
@@ -370,7 +377,9 @@ def fast_preset() -> AutolabelConfig:
     usually stopped earlier by the motion test; no residual distance field (it shapes the
     silhouette, not the box, and costs about 3x per step); moving cars by the motion model
     (:class:`MotionConfig`, bench/autolabel_moving.md; ``config.motion:none`` for the static
-    world)."""
+    world); the view-consistency confidence (ranks labels by their error better than the
+    paper's group IoU on exact and noisy data, boxes unchanged: bench/autolabel_robust.md,
+    docs/decisions.md)."""
     return AutolabelConfig(
         preset="fast",
         rays=RayConfig(rays_per_step=256),
@@ -379,6 +388,7 @@ def fast_preset() -> AutolabelConfig:
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
         motion=MotionConfig(),
+        robust=RobustConfig(confidence="view-consistency"),
     )
 
 
@@ -386,13 +396,14 @@ def robust_preset() -> AutolabelConfig:
     """``fast`` with every robust piece on, for segmenter masks and odometry poses
     (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
     unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
-    than 3 frames dropped from the group keys, view-consistency confidence. Not the default:
-    the full-loop bench could run only one target per data set on the shared CPU."""
+    than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled,
+    view-consistency confidence (the one piece ``fast`` has too). Not the default: in the
+    per-piece bench only the confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
-        confidence="view-consistency",
+        max_mask_gap=2, confidence="view-consistency",
     ))
 
 
