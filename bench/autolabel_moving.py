@@ -34,7 +34,7 @@ import torch
 from vsrd.autolabel.config import AutolabelConfig, MotionConfig, fast_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
-from vsrd.data.export_gt import frame_ground_truth, read_true_poses
+from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.kitti_labels import KittiObject, read_kitti_labels
@@ -174,7 +174,7 @@ def main() -> None:
         for name in args.rows:
             out = args.work / f"{data}-{name}"
             records = run_row(name, sequence, targets, out, ROWS[name]())
-            entry[name] = evaluate_row(sequence, ground_truth, true_poses, out, targets, records)
+            entry[name] = evaluate_row(ground_truth_masks(sequence, root), ground_truth, true_poses, out, targets, records)
             print(f"  {name}: {json.dumps(entry[name])}", flush=True)
         report["data"][data] = entry
     (args.work / "report.json").write_text(json.dumps(report, indent=1))

@@ -34,7 +34,7 @@ from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, paper_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
-from vsrd.data.export_gt import frame_ground_truth
+from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
@@ -124,7 +124,7 @@ def main() -> None:
             "seconds_per_target": float(np.mean(seconds)),
             "seconds_per_step": float(np.sum(seconds) / sum(r["steps"] for r in records)),
             "mean_confidence": float(np.mean([b["confidence"] for r in records for b in r["boxes"]])),
-            "evaluation": evaluate_variant(sequence, ground_truth, out, frames),
+            "evaluation": evaluate_variant(ground_truth_masks(sequence, root), ground_truth, out, frames),
         }
     steps = args.steps or paper_preset().optim.steps
     subset = "-".join(str(t.target_frame) for t in chosen) if args.target_frames else len(chosen)

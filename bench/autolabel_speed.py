@@ -38,7 +38,7 @@ from vsrd.autolabel.config import AutolabelConfig, fast_preset, paper_preset
 from vsrd.autolabel.outputs import label_path, target_record_path, write_target
 from vsrd.autolabel.run import optimise_and_score, plan_targets
 from vsrd.autolabel.targets import Target, spread_evenly
-from vsrd.data.export_gt import frame_ground_truth, read_true_poses
+from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
@@ -154,10 +154,10 @@ def main() -> None:
             out = args.work / f"{data}-{name}-{config.optim.steps}"
             result = run_preset(name, sequence, chosen, out, config)
             frames = sorted(f for t in chosen for f in t.group_frames)
-            result["ap"] = evaluate(sequence, ground_truth, true_poses, out, frames)
+            result["ap"] = evaluate(ground_truth_masks(sequence, root), ground_truth, true_poses, out, frames)
             if name != "paper" and paper_targets and len(chosen) > len(paper_targets):
                 paper_frames = sorted(f for t in paper_targets for f in t.group_frames)
-                result["ap_on_paper_frames"] = evaluate(sequence, ground_truth, true_poses, out,
+                result["ap_on_paper_frames"] = evaluate(ground_truth_masks(sequence, root), ground_truth, true_poses, out,
                                                         paper_frames)
             entry[name] = result
         if "paper" in entry and "fast" in entry:

@@ -12,6 +12,10 @@ import cv2
 import numpy as np
 import pytest
 
+from vsrd.data import kitti360_layout as layout
+from vsrd.data.export_gt import export_ground_truth
+from vsrd.data.kitti360 import read_kitti360
+from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.synthetic import SynthConfig, drifting_poses, generate_sequence, noisy_instance_map
 from vsrd.data.synthetic_config import SEGMENTER_MASK_NOISE, mask_noise_preset
 from vsrd.data.synthetic_noise import TrackNoise, has_mask_noise
@@ -201,6 +205,30 @@ def test_segmenter_noise_is_deterministic_and_changes_only_masks_and_poses(tmp_p
     changed = set()
     for relative in files:
         assert (tmp_path / "a" / relative).read_bytes() == (tmp_path / "b" / relative).read_bytes(), relative
-        if (tmp_path / "a" / relative).read_bytes() != (tmp_path / "clean" / relative).read_bytes():
+        clean = tmp_path / "clean" / relative
+        if not clean.is_file() or (tmp_path / "a" / relative).read_bytes() != clean.read_bytes():
             changed.add(relative.parts[0])
-    assert changed == {"data_2d_semantics", "data_poses", "synthetic"}  # synthetic: config.json
+    assert changed == {"data_2d_semantics", "data_poses", "synthetic"}  # synthetic: config.json, instance_exact
+
+
+def test_ground_truth_of_noisy_masks_comes_from_the_exact_maps(tmp_path: Path) -> None:
+    """A car the noisy masks miss is still in the ground truth: the exact maps are written beside
+    (evaluation only) and the export reads them, so the noisy twin's labels equal the clean one's."""
+    noisy = dataclasses.replace(mask_noise_preset(SMALL, "segmenter"), mask_drop_probability=0.3)
+    generate_sequence(tmp_path / "clean", SMALL)
+    generate_sequence(tmp_path / "noisy", noisy)
+    name = SMALL.sequence_name
+    exact = sorted(layout.exact_instance_dir(tmp_path / "noisy", name).glob("*.png"))
+    assert [p.name for p in exact] == [layout.frame_file_name(f) for f in range(SMALL.frames)]
+    for path in exact:
+        assert path.read_bytes() == (layout.instance_dir(tmp_path / "clean", name) / path.name).read_bytes()
+    assert not layout.exact_instance_dir(tmp_path / "clean", name).exists()
+    for root in ("clean", "noisy"):
+        export_ground_truth(tmp_path / root, name, tmp_path / f"gt-{root}", progress=False)
+    clean_files = sorted((tmp_path / "gt-clean" / name).iterdir())
+    for path in clean_files:
+        assert (tmp_path / "gt-noisy" / name / path.name).read_text() == path.read_text(), path.name
+    sequence = read_kitti360(tmp_path / "noisy", name)
+    masks = sum(len(sequence.instances(f)) for f in sequence.frame_indices)
+    boxes = sum(len(read_kitti_labels(p)) for p in clean_files if p.suffix == ".txt")
+    assert masks < boxes  # the noisy masks did miss cars (else the test could not fail)

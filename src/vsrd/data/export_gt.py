@@ -3,11 +3,15 @@
 A frame's labels are the cars that have both a mask in that frame and a 3D box: 2D box = tight
 box of the mask, truncation and occlusion 0 (the paper's protocol: KITTI-360 has neither). The
 moving flag of each line goes into ``moving.json`` beside the label files:
-``{"<label file stem>": [0 or 1 per line]}``.
+``{"<label file stem>": [0 or 1 per line]}``. A synthetic sequence written with mask noise keeps
+its noise-free instance maps under ``synthetic/<seq>/instance_exact/``; the ground truth takes
+its masks from there (:func:`ground_truth_masks`), so a car the noisy masks miss, merge or
+switch is still in the ground truth.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 from dataclasses import dataclass
@@ -17,6 +21,7 @@ import numpy as np
 from tqdm import tqdm
 
 from vsrd.data.kitti360 import poses_path, read_cam0_to_world, read_kitti360, read_kitti360_ground_truth
+from vsrd.data.kitti360_layout import exact_instance_dir, frame_file_name
 from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, write_kitti_labels, write_text_atomic
 from vsrd.data.sequence import GroundTruth, Sequence
 
@@ -31,6 +36,21 @@ def read_true_poses(root: Path, sequence: str) -> dict[int, np.ndarray]:
     """The true poses where a synthetic sequence has them (evaluation only), else none."""
     path = poses_path(root, sequence).with_name(TRUE_POSES_FILE)
     return read_cam0_to_world(path) if path.is_file() else {}
+
+
+def ground_truth_masks(sequence: Sequence, root: Path) -> Sequence:
+    """The sequence whose instance maps the ground truth uses (evaluation only).
+
+    A synthetic sequence with mask noise has its noise-free maps under
+    ``synthetic/<seq>/instance_exact/`` (one PNG per frame): then a copy of ``sequence`` whose
+    frames read those; otherwise (KITTI-360, exact synthetic data) ``sequence`` itself.
+    """
+    folder = exact_instance_dir(Path(root), sequence.name)
+    if not folder.is_dir():
+        return sequence
+    frames = [dataclasses.replace(frame, instance_path=folder / frame_file_name(frame.index))
+              for frame in sequence.frames]
+    return Sequence(sequence.name, sequence.intrinsics, sequence.image_size, frames, sequence.decode_instances)
 
 
 @dataclass(frozen=True)
@@ -74,7 +94,7 @@ def export_ground_truth(
     """
     from vsrd.validation import ensure_output_folder
 
-    sequence = read_kitti360(root, sequence_name)
+    sequence = ground_truth_masks(read_kitti360(root, sequence_name), Path(root))
     ground_truth = read_kitti360_ground_truth(root, sequence_name)
     true_poses = read_true_poses(Path(root), sequence_name)
     ensure_output_folder(Path(out))

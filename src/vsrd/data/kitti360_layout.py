@@ -65,3 +65,9 @@ def boxes_xml_path(root: Path, sequence: str) -> Path:
 def synthetic_dir(root: Path, sequence: str) -> Path:
     """The synthetic generator's side files (config, visibility, traffic; ground truth)."""
     return root / "synthetic" / sequence
+
+
+def exact_instance_dir(root: Path, sequence: str) -> Path:
+    """Noise-free instance maps of a synthetic sequence written with mask noise (evaluation only:
+    the ground truth's 2D boxes and which cars it holds come from them, not from the noisy masks)."""
+    return synthetic_dir(root, sequence) / "instance_exact"

@@ -113,7 +113,8 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     write_poses(root, sequence, recorded, true_poses, config)
     renderer = Renderer(scene, config)
     image_folder, instance_folder = layout.image_dir(root, sequence), layout.instance_dir(root, sequence)
-    for folder in (image_folder, instance_folder):  # a shorter rerun must not leave stale frames behind
+    exact_folder = layout.exact_instance_dir(root, sequence)
+    for folder in (image_folder, instance_folder, exact_folder):  # a rerun must not leave stale frames behind
         _remove_frame_files(folder)
 
     def write_frame(frame: int) -> dict[int, CarVisibility]:
@@ -124,6 +125,7 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
             mask_rng = np.random.default_rng([config.seed, _MASK_STREAM, frame])
             segmenter_rng = np.random.default_rng([config.seed, _SEGMENTER_STREAM, frame])
             track = TrackNoise(schedule[frame], one_frame_ids(frame, first_spare))
+            _write_png(exact_folder / layout.frame_file_name(frame), values, config.png_compress_level)
             values = noisy_instance_map(values, rendered.distance, config, mask_rng, segmenter_rng, track)
         _write_png(image_folder / layout.frame_file_name(frame), rendered.rgb, config.png_compress_level)
         _write_png(instance_folder / layout.frame_file_name(frame), values, config.png_compress_level)
