@@ -27,6 +27,21 @@ def test_unusable_environment_values_fall_back_to_the_cores(value):
     assert default_threads({"OMP_NUM_THREADS": value, "LOCAL_WORLD_SIZE": value}, cores=4) == 4
 
 
+def test_the_labeling_cap_bounds_the_default_but_not_an_explicit_request():
+    from vsrd.threads import LABELING_THREAD_CAP
+
+    assert default_threads({}, cores=16, cap=LABELING_THREAD_CAP) == 1
+    assert default_threads({}, cores=16, cap=4) == 4
+    assert default_threads({"LOCAL_WORLD_SIZE": "8"}, cores=16, cap=4) == 2
+    assert default_threads({"OMP_NUM_THREADS": "3"}, cores=16, cap=1) == 3  # the user's variable wins
+    before = torch.get_num_threads()
+    try:
+        assert configure_threads(2, {}, cap=1) == 2  # --threads wins
+        assert configure_threads(None, {}, cap=1) == 1
+    finally:
+        torch.set_num_threads(before)
+
+
 def test_available_cores_is_the_affinity_set():
     if hasattr(os, "sched_getaffinity"):
         assert available_cores() == len(os.sched_getaffinity(0))

@@ -88,7 +88,8 @@ class Autolabel:
     progress: bool = True
     """Show a progress bar (--no-progress: none)."""
     threads: int | None = None
-    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else available cores / local processes)."""
+    """torch intra-op threads of this process (default: OMP_NUM_THREADS, else 1: labeling's small kernels run
+    slower on more threads; use more processes, torchrun or --shard, for more cores)."""
     overwrite: bool = False
     """Delete this output folder's earlier autolabel outputs (config.json, run.json, labels/,
     targets/) and start afresh; without it a folder made with another configuration or
@@ -101,13 +102,13 @@ class Autolabel:
     def run(self) -> None:
         from vsrd.autolabel.run import label_sequence, restrict_frames
         from vsrd.data.folder import open_sequence
-        from vsrd.threads import configure_threads
+        from vsrd.threads import LABELING_THREAD_CAP, configure_threads
 
         from vsrd.commands.autolabel_resume import check_resume, forget_failed_run, record_run
         from vsrd.validation import ensure_output_folder
 
         try:
-            configure_threads(self.threads)
+            configure_threads(self.threads, cap=LABELING_THREAD_CAP)
             frames = parse_frames(self.frames)
             shard = parse_shard(self.shard, dict(os.environ))
             device = resolve_device(self.device, dict(os.environ))

@@ -34,7 +34,9 @@ class Demo:
 
     def run(self) -> None:
         from vsrd.demo import run_demo
+        from vsrd.threads import LABELING_THREAD_CAP, configure_threads
 
+        configure_threads(None, cap=LABELING_THREAD_CAP)  # OMP_NUM_THREADS, else 1 (vsrd.threads)
         started = time.perf_counter()
         result = run_demo(
             self.out, preset_name=self.config.preset, max_targets=self.max_targets,
