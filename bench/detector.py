@@ -45,6 +45,7 @@ import torch
 from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.export_gt import export_ground_truth
 from vsrd.data.kitti360 import read_kitti360, sequence_name
+from vsrd.data.kitti_labels import read_kitti_labels, write_kitti_labels
 from vsrd.data.synthetic import SynthConfig, generate_sequence
 from vsrd.detector.checkpoint import load_detector
 from vsrd.detector.config import DetectorConfig, InputConfig, ModelConfig, TargetConfig
@@ -98,6 +99,8 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--unfiltered", action="store_true", help="train on every labelled car (the old rule)")
     parser.add_argument("--centre-in-image", action="store_true",
                         help="cars whose 3D centre projects outside the image are not targets (default: they are, clamped)")
+    parser.add_argument("--weight-normalisation", choices=["positives", "weights"], default=None,
+                        help="divisor of the confidence-weighted regression loss (default: the paper's M)")
     parser.add_argument("--tag", default="", help="suffix of the run folders (variants of a row)")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--table", action="store_true", help="only collect existing results")
@@ -143,9 +146,20 @@ def evaluate(gt: Path, predictions: Path) -> dict[str, float]:
     return {key: result[key.split("@")[0]][key.split("@")[1].split()[0]][key.split()[1]] for key in METRICS}
 
 
+def scored_copy(labels: Path, out: Path) -> None:
+    """Copy a label file, giving a label without a score column (15 columns, e.g. ground truth
+    used as pseudo labels) the score 1: the confidence the detector trains it with
+    (``vsrd.detector.dataset.read_frame_labels``); the evaluator needs a score per prediction."""
+    objects = [obj if obj.score is not None else dataclasses.replace(obj, score=1.0)
+               for obj in read_kitti_labels(labels)]
+    write_kitti_labels(out, objects)
+
+
 def label_quality(gt: Path, pseudo: Path, names: list[str], work: Path) -> dict[str, object]:
     """AP of the pseudo labels against ground truth on the frames they label."""
     subset = work / "gt_labelled"
+    scored = work / "pseudo_scored"
+    shutil.rmtree(scored, ignore_errors=True)
     frames = 0
     for name in names:
         for path in sorted((pseudo / name).glob("*.txt")) if (pseudo / name).is_dir() else []:
@@ -153,8 +167,9 @@ def label_quality(gt: Path, pseudo: Path, names: list[str], work: Path) -> dict[
             if not target.is_file():
                 target.parent.mkdir(parents=True, exist_ok=True)
                 shutil.copy(gt / name / path.name, target)
+            scored_copy(path, scored / name / path.name)
             frames += 1
-    return {"frames": frames, "ap": evaluate(subset, pseudo) if frames else {}}
+    return {"frames": frames, "ap": evaluate(subset, scored) if frames else {}}
 
 
 def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
@@ -167,7 +182,10 @@ def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
     targets = TargetConfig.unfiltered() if args.unfiltered else TargetConfig()
     if args.centre_in_image:
         targets = dataclasses.replace(targets, centre_in_image=True)
-    config = dataclasses.replace(chosen.detector, model=model, targets=targets,
+    loss = chosen.detector.loss
+    if args.weight_normalisation is not None:
+        loss = dataclasses.replace(loss, weight_normalisation=args.weight_normalisation)
+    config = dataclasses.replace(chosen.detector, model=model, targets=targets, loss=loss,
                                  input=InputConfig(image_scale=args.image_scale))
     changes = {k: v for k, v in {"steps": args.steps, "batch_size": args.batch_size,
                                  "learning_rate": args.learning_rate,

@@ -136,3 +136,49 @@ def test_no_objects_gives_a_finite_loss():
     targets = {k: v[None] for k, v in targets.items()}
     terms = detector_loss(random_outputs(4), targets, INTRINSICS[None], MODEL, LossConfig())
     assert math.isfinite(float(terms["loss"])) and float(terms["box"]) == 0.0
+
+
+NORMALISED = LossConfig(weight_normalisation="weights")
+
+
+def test_normalised_weights_keep_the_unweighted_scale_when_all_confidences_are_equal():
+    outputs = random_outputs(5)
+    unweighted = detector_loss(outputs, batch_targets(torch.ones(3)), INTRINSICS[None], MODEL, LossConfig())
+    for value in (0.3, 0.85):
+        equal = detector_loss(outputs, batch_targets(torch.full((3,), value)), INTRINSICS[None], MODEL, NORMALISED)
+        # the paper's /M shrinks by the mean confidence; /sum(C) does not
+        shrunk = detector_loss(outputs, batch_targets(torch.full((3,), value)), INTRINSICS[None], MODEL, LossConfig())
+        for name in REGRESSION_TERMS:
+            assert float(equal[name]) == pytest.approx(float(unweighted[name]), rel=1e-5), name
+            assert float(shrunk[name]) == pytest.approx(value * float(unweighted[name]), rel=1e-5), name
+        assert float(equal["loss"]) == pytest.approx(float(unweighted["loss"]), rel=1e-5)
+
+
+def test_normalised_weights_count_low_confidence_boxes_less():
+    outputs = random_outputs(6)
+    per_object = []
+    for keep in range(3):
+        weights = torch.zeros(3)
+        weights[keep] = 1.0
+        per_object.append(detector_loss(outputs, batch_targets(weights), INTRINSICS[None], MODEL, LossConfig()))
+    confidence = torch.tensor([0.9, 0.2, 0.6])
+    mixed = detector_loss(outputs, batch_targets(confidence), INTRINSICS[None], MODEL, NORMALISED)
+    for name in REGRESSION_TERMS:
+        # per-object loss L_m = 3 x (single-object term under /M with M = 3)
+        losses = [3 * float(terms[name]) for terms in per_object]
+        expected = sum(float(c) * loss for c, loss in zip(confidence, losses)) / float(confidence.sum())
+        assert float(mixed[name]) == pytest.approx(expected, rel=1e-5), name
+    # the weighted average leans to the confident box: moving weight from box 0 to box 1 moves
+    # the result towards box 1's loss
+    name = "box"
+    losses = [3 * float(terms[name]) for terms in per_object]
+    low_first = detector_loss(outputs, batch_targets(torch.tensor([0.1, 0.9, 0.6])), INTRINSICS[None], MODEL, NORMALISED)
+    assert (float(low_first[name]) - float(mixed[name])) * (losses[1] - losses[0]) > 0
+
+
+def test_weighted_mean_normalised_by_the_weights():
+    assert float(weighted_mean(torch.tensor([2.0, 4.0]), torch.tensor([1.0, 0.5]), "weights")) == pytest.approx(8 / 3)
+    assert float(weighted_mean(torch.tensor([2.0, 4.0]), torch.tensor([0.5, 0.5]), "weights")) == pytest.approx(3.0)
+    assert float(weighted_mean(torch.zeros(0), torch.zeros(0), "weights")) == 0.0
+    with pytest.raises(ValueError):
+        weighted_mean(torch.tensor([1.0]), torch.tensor([1.0]), "mean")

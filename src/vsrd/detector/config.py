@@ -152,6 +152,12 @@ class LossConfig:
     weight_confidence_loss_by_label: bool = False
     """Also weight the confidence-head loss by label confidence (the paper weights only the
     regression loss, so off by default)."""
+    weight_normalisation: Literal["positives", "weights"] = "positives"
+    """Divisor of the confidence-weighted regression sums: ``positives`` is the paper's
+    ``sum_m C_m L_m / M`` (Eq. 8), which scales the regression loss down by the batch's mean
+    confidence; ``weights`` divides by ``sum_m C_m`` instead, i.e. weights divided by their
+    batch mean, so weighting only redistributes the regression gradient between boxes (equal to
+    the unweighted loss when all confidences are equal). Ground truth (all 1) is unaffected."""
 
 
 @dataclass(frozen=True)

@@ -10,7 +10,8 @@
 
 Every regression term of instance ``m`` is multiplied by its label confidence ``C_m`` and the sum
 is divided by the number of positives ``M`` (the paper's Eq. 7, normalised):
-``sum_m C_m L_m / M``. The loss is weighted, the tensors are not.
+``sum_m C_m L_m / M``; ``LossConfig.weight_normalisation="weights"`` divides by ``sum_m C_m``
+instead (redistributes, does not shrink). The loss is weighted, the tensors are not.
 """
 
 from __future__ import annotations
@@ -104,9 +105,15 @@ def laplacian_depth_loss(
 
 
 def weighted_mean(
-    per_instance: Float[Tensor, "M"], weights: Float[Tensor, "M"]
+    per_instance: Float[Tensor, "M"], weights: Float[Tensor, "M"], normalisation: str = "positives"
 ) -> Float[Tensor, ""]:
-    """``sum_m w_m L_m / M`` (0 when there is no instance)."""
+    """``sum_m w_m L_m / M`` (``positives``, the paper) or ``sum_m w_m L_m / sum_m w_m``
+    (``weights``: the weights divided by their mean, so equal weights give the plain mean);
+    0 when there is no instance or every weight is 0."""
+    if normalisation == "weights":
+        return (per_instance * weights).sum() / weights.sum().clamp(min=1e-6)
+    if normalisation != "positives":
+        raise ValueError(f"unknown weight normalisation {normalisation!r}")
     count = max(per_instance.shape[0], 1)
     return (per_instance * weights).sum() / count
 
@@ -180,8 +187,9 @@ def detector_loss(
     )
     confidence_weights = labels if config.weight_confidence_loss_by_label else torch.ones_like(labels)
 
-    terms = {name: weighted_mean(value, labels) for name, value in per_instance.items()}
-    terms["confidence"] = weighted_mean(confidence_bce, confidence_weights)
+    normalisation = config.weight_normalisation
+    terms = {name: weighted_mean(value, labels, normalisation) for name, value in per_instance.items()}
+    terms["confidence"] = weighted_mean(confidence_bce, confidence_weights, normalisation)
     terms["heatmap"] = heatmap
     total = (
         config.heatmap * heatmap
