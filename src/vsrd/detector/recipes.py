@@ -8,13 +8,13 @@
 - ``cpu``: what trains on a 2-core CPU in minutes: inputs a quarter of KITTI-360's full
   resolution (``image_scale=0.25``: 352x94, padded to 352x96; the benchmark's half-resolution
   synthetic data uses 0.5 for the same input size), pretrained EfficientNet-Lite0 with its
-  BatchNorm trained, batch 4, AdamW **3e-3** with 50 warm-up steps and cosine decay, 300
+  BatchNorm trained, batch 4, AdamW **3e-3** with 50 warm-up steps and cosine decay, **600**
   steps, default augmentation (scale, shift, consistent horizontal flip), decoded images cached
   in memory and loaded in the main process. Measured on the synthetic benchmark
   (``bench/detector.md``, section 2): at 300 steps, BatchNorm trained instead of frozen took
   ground-truth AP_BEV@0.3 Easy from 19.3 to 32.2, and learning rate 3e-3 instead of 1e-3 from
   32.2 to 40.5 (one seed each; over 3 seeds the recipe reaches 32.9 ± 5.4 Easy, 40.7 ± 2.5
-  Hard).
+  Hard); 600 steps instead of 300 took it to 59.0 and 42.6 at seeds 0 and 1 (section 4).
 """
 
 from __future__ import annotations
@@ -35,8 +35,9 @@ class Recipe:
     train: TrainConfig = field(default_factory=TrainConfig)
 
 
-CPU_STEPS = 300
-"""Steps of the CPU recipe (5 epochs of the benchmark's 240 ground-truth frames)."""
+CPU_STEPS = 600
+"""Steps of the CPU recipe (10 epochs of the benchmark's 240 ground-truth frames; 300 measured
+clearly worse, ``bench/detector.md`` section 4)."""
 
 RECIPES: dict[str, Recipe] = {
     "gpu": Recipe(
