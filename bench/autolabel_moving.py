@@ -76,6 +76,7 @@ ROWS = {
     "motion-no-yaw-rate": lambda: _with_motion(use_yaw_rate=False),
     "motion-1-yaw": lambda: _with_motion(yaw_hypotheses=1),
     "motion-ratio-0.8": lambda: _with_motion(loss_ratio=0.8, min_loss_gain=0.0),
+    "motion-yaw-rate-1.2": lambda: _with_motion(max_yaw_rate=1.2),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model; the others change one design choice of it."""
