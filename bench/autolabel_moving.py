@@ -36,9 +36,8 @@ from vsrd.autolabel.run import label_path, label_target, plan_targets, target_re
 from vsrd.autolabel.targets import spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
-from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.data.kitti_labels import KittiObject, read_kitti_labels
-from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic import SynthConfig, generate_unless_present
 from vsrd.data.synthetic_config import MOVING_PRESET as SYNTH_MOVING_PRESET
 from vsrd.evaluation import EvaluationConfig, evaluate_frames
 from vsrd.iou import bev_iou
@@ -162,8 +161,7 @@ def main() -> None:
     for data in args.data:
         synth = DATA[data]
         root = args.work / data
-        if not boxes_xml_path(root, synth.sequence_name).is_file():
-            generate_sequence(root, synth)
+        generate_unless_present(root, synth)
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only

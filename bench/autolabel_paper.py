@@ -30,14 +30,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, paper_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import read_kitti_labels
-from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic import SynthConfig, generate_unless_present
 from vsrd.evaluation import evaluate_frames
 
 VARIANTS = {
@@ -90,8 +89,7 @@ def main() -> None:
         torch.set_num_threads(args.threads)
     root = args.work / "synth"
     synth = SynthConfig(progress=False)
-    if not boxes_xml_path(root, synth.sequence_name).is_file():
-        generate_sequence(root, synth)
+    generate_unless_present(root, synth)
     sequence = read_kitti360(root, synth.sequence_name)
     ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
     all_targets, skipped = plan_targets(sequence, paper_preset())

@@ -33,7 +33,6 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.data.kitti360_layout import boxes_xml_path
 from vsrd.autolabel.config import AutolabelConfig, fast_preset, paper_preset
 from vsrd.autolabel.outputs import label_path, target_record_path, write_target
 from vsrd.autolabel.run import optimise_and_score, plan_targets
@@ -41,7 +40,7 @@ from vsrd.autolabel.targets import Target, spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
 from vsrd.data.kitti_labels import read_kitti_labels
-from vsrd.data.synthetic import SynthConfig, generate_sequence
+from vsrd.data.synthetic import SynthConfig, generate_unless_present
 from vsrd.evaluation import evaluate_frames
 
 DATA = {
@@ -130,8 +129,7 @@ def main() -> None:
     for data in args.data:
         synth = DATA[data]
         root = args.work / data
-        if not boxes_xml_path(root, synth.sequence_name).is_file():
-            generate_sequence(root, synth)
+        generate_unless_present(root, synth)
         sequence = read_kitti360(root, synth.sequence_name)
         ground_truth = read_kitti360_ground_truth(root, synth.sequence_name)  # evaluation only
         true_poses = read_true_poses(root, synth.sequence_name)  # evaluation only

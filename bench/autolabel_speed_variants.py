@@ -37,8 +37,7 @@ from vsrd.autolabel.run import optimise_and_score, plan_targets  # noqa: E402
 from vsrd.autolabel.targets import spread_evenly  # noqa: E402
 from vsrd.data.export_gt import read_true_poses  # noqa: E402
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth  # noqa: E402
-from vsrd.data.kitti360_layout import boxes_xml_path  # noqa: E402
-from vsrd.data.synthetic import generate_sequence  # noqa: E402
+from vsrd.data.synthetic import generate_unless_present  # noqa: E402
 
 
 def _replace(config: AutolabelConfig, **sections) -> AutolabelConfig:
@@ -100,8 +99,7 @@ def main() -> None:
     configs = {name: variants()[name] for name in args.variants}
     synth = DATA[args.data]
     root = args.work / args.data
-    if not boxes_xml_path(root, synth.sequence_name).is_file():
-        generate_sequence(root, synth)
+    generate_unless_present(root, synth)
     sequence = read_kitti360(root, synth.sequence_name)
     targets, _ = plan_targets(sequence, fast_preset())
     chosen = [targets[i] for i in spread_evenly(list(range(len(targets))),

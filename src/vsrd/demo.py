@@ -79,14 +79,15 @@ def run_demo(
     from vsrd.autolabel.run import label_sequence
     from vsrd.data.export_gt import export_ground_truth, read_true_poses
     from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
-    from vsrd.data.synthetic import DEFAULT_DEMO_CONFIG, generate_sequence
+    from vsrd.data.synthetic import DEFAULT_DEMO_CONFIG, generate_unless_present
     from vsrd.evaluation import format_table
 
     out = Path(out)
     synth_config = synth_config or DEFAULT_DEMO_CONFIG
     data = out / "data"
     name = synth_config.sequence_name
-    _generate_once(data, dataclasses.replace(synth_config, progress=progress), generate_sequence)
+    if not generate_unless_present(data, dataclasses.replace(synth_config, progress=progress)):
+        log.info("reusing the synthetic scene in %s", data)
 
     sequence = read_kitti360(data, name)
     config = config or preset(preset_name)
@@ -126,17 +127,6 @@ def run_demo(
         targets_labeled=summary.labeled + summary.existing,
         frames_evaluated=evaluation["frames"],
     )
-
-
-def _generate_once(data: Path, synth_config, generate_sequence) -> None:
-    """Generate the scene unless ``data`` already holds it with the same configuration."""
-    from vsrd.data.synthetic import config_json
-
-    stamp = data / "synthetic" / synth_config.sequence_name / "config.json"
-    if stamp.is_file() and stamp.read_text() == config_json(synth_config):
-        log.info("reusing the synthetic scene in %s", data)
-        return
-    generate_sequence(data, synth_config)
 
 
 def _summary_table(evaluation: dict, format_table) -> str:

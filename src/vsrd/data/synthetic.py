@@ -43,7 +43,7 @@ from vsrd.data.synthetic_scene import Scene, build_scene
 
 __all__ = [
     "DEFAULT_DEMO_CONFIG", "Palette", "SynthConfig", "SynthSummary", "Renderer", "CarVisibility",
-    "boxes_xml", "cam_to_pose", "config_json", "generate_sequence", "intrinsics", "make_scene",
+    "boxes_xml", "cam_to_pose", "config_json", "generate_sequence", "generate_unless_present", "intrinsics", "make_scene",
     "drifting_poses", "noisy_instance_map", "perturbed_poses", "projected_extent", "visibility_json",
 ]
 
@@ -146,3 +146,13 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
         write_text_atomic(side_files / "visibility.json", visibility_json(visibility))
     moving = sum(car.moving for car in scene.cars)
     return SynthSummary(sequence, root, config.frames, len(scene.cars), moving, time.perf_counter() - started)
+
+
+def generate_unless_present(root: Path | str, config: SynthConfig) -> bool:
+    """Generate the sequence into ``root`` unless it already holds it with the same configuration
+    (``synthetic/<seq>/config.json``, runtime fields aside). Returns whether it generated."""
+    stamp = layout.synthetic_dir(Path(root), config.sequence_name) / "config.json"
+    if stamp.is_file() and stamp.read_text() == config_json(config):
+        return False
+    generate_sequence(root, config)
+    return True
