@@ -4,7 +4,7 @@ cutoff (``RenderConfig.residual_softmin_cutoff``), side by side in one process.
 Usage::
 
     python bench/autolabel_paper_steps.py [--cars 8] [--views 17] [--steps 20] [--at 1000 2500] \
-        [--cutoffs none 20] [--threads 1] [--json /tmp/vsrd-paper-steps.json]
+        [--cutoffs none 20] [--ray-chunks none 125] [--threads 1] [--json /tmp/vsrd-paper-steps.json]
 
 The scene is ``bench/autolabel_scaling.py``'s (``--cars`` cuboid cars in two parked rows,
 ``--views`` cameras, the target in the middle, full resolution, masks = projected hulls). The
@@ -40,7 +40,8 @@ from vsrd.autolabel.components import LoopComponents  # noqa: E402
 from vsrd.autolabel.config import paper_preset  # noqa: E402
 
 
-def run(views, cars: int, at: int, steps: int, cutoff: float | None) -> dict:
+def run(views, cars: int, at: int, steps: int, cutoff: float | None,
+        ray_chunk: int | None = None) -> dict:
     """``1 + steps`` paper steps from the schedule of step ``at``; per-step seconds and losses."""
     centres, yaws = car_boxes(cars)
     start = (torch.tensor(centres + np.array([0.2, 0.0, 0.0]), dtype=torch.float32),
@@ -48,7 +49,8 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None) -> dict:
              torch.tensor(yaws + 0.05, dtype=torch.float32))
     base = paper_preset()
     config = dataclasses.replace(
-        base, render=dataclasses.replace(base.render, residual_softmin_cutoff=cutoff),
+        base, render=dataclasses.replace(base.render, residual_softmin_cutoff=cutoff,
+                                         ray_chunk=ray_chunk),
         optim=dataclasses.replace(base.optim, log_every=1))
     wall, cpu = [], []
 
@@ -70,7 +72,7 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None) -> dict:
     finally:
         loop.step_schedule = schedule
     wall_steps, cpu_steps = np.diff(wall)[1:], np.diff(cpu)[1:]
-    return {"at": at, "cutoff": cutoff, "steps": len(wall_steps),
+    return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "steps": len(wall_steps),
             "wall_s_per_step": float(wall_steps.mean()), "cpu_s_per_step": float(cpu_steps.mean()),
             "losses": [record["total"] for record in boxes.loss_history],
             "load_average": os.getloadavg()[0]}
@@ -83,6 +85,8 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=20)
     parser.add_argument("--at", type=int, nargs="+", default=[1000, 2500])
     parser.add_argument("--cutoffs", nargs="+", default=["none", "20"])
+    parser.add_argument("--ray-chunks", nargs="+", default=["none"],
+                        help="render.ray_chunk values to compare (none = all rays at once)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=Path("/tmp/vsrd-paper-steps.json"))
     args = parser.parse_args()
@@ -91,18 +95,23 @@ def main() -> None:
     rows = []
     for at in args.at:
         for text in args.cutoffs:
-            cutoff = None if text == "none" else float(text)
-            row = run(views, args.cars, at, args.steps, cutoff)
-            rows.append(row)
-            print(f"step {at}+, cutoff {text}: {row['wall_s_per_step']:.2f} s wall, "
-                  f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
-                  f"load {row['load_average']:.1f}", flush=True)
-        exact = next(r for r in rows if r["at"] == at and r["cutoff"] is None)
+            for chunk_text in args.ray_chunks:
+                cutoff = None if text == "none" else float(text)
+                chunk = None if chunk_text == "none" else int(chunk_text)
+                row = run(views, args.cars, at, args.steps, cutoff, chunk)
+                rows.append(row)
+                print(f"step {at}+, cutoff {text}, ray chunk {chunk_text}: "
+                      f"{row['wall_s_per_step']:.2f} s wall, "
+                      f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
+                      f"load {row['load_average']:.1f}", flush=True)
+        exact = next(r for r in rows if r["at"] == at and r["cutoff"] is None
+                     and r["ray_chunk"] is None)
         for row in rows:
-            if row["at"] == at and row["cutoff"] is not None and exact:
+            if row["at"] == at and row is not exact:
                 diff = max(abs(a - b) / abs(b) for a, b in zip(row["losses"], exact["losses"]))
                 row["max_relative_loss_difference"] = diff
-                print(f"  cutoff {row['cutoff']}: losses of all steps within {diff:.1e} "
+                print(f"  cutoff {row['cutoff']}, ray chunk {row['ray_chunk']}: losses of all "
+                      f"steps within {diff:.1e} "
                       f"(relative) of the exact run's")
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "cars": args.cars, "views": args.views, "threads": args.threads,

@@ -215,16 +215,42 @@ def render_dense(
     config: AutolabelConfig, generator: torch.Generator, poses: RayBoxPoses | None = None,
 ) -> SceneRender:
     """NeuS over ``render.near .. render.far`` (paper); the residual is evaluated within
-    ``render.residual_margin`` of the cuboids (None: everywhere). ``poses``: moving boxes."""
+    ``render.residual_margin`` of the cuboids (None: everywhere). ``poses``: moving boxes.
+    :func:`dense_distances` then :func:`dense_sections`."""
+    distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
+    return dense_sections(scene, origins, directions, distances, schedule, config, poses)
+
+
+def dense_distances(
+    scene: SilhouetteScene, origins: Tensor, directions: Tensor, schedule: StepSchedule,
+    config: AutolabelConfig, generator: torch.Generator, poses: RayBoxPoses | None = None,
+) -> Float[Tensor, "R S"]:
+    """The dense renderer's sample distances (metres, no gradient; the random part), the coarse
+    pass ``render.ray_chunk`` rays at a time."""
     render = config.render
-    return scene.render(
+    return scene.sample_distances(
         origins, directions, near=render.near, far=render.far,
         coarse_samples=render.coarse_samples, fine_samples=render.fine_samples,
+        std=schedule.std, temperature=schedule.temperature, soft=render.soft_union,
+        use_residual=schedule.residual_on, residual_margin=render.residual_margin,
+        perturb=render.perturb, generator=generator, poses=poses,
+        residual_cutoff=render.residual_softmin_cutoff, ray_chunk=render.ray_chunk,
+    )
+
+
+def dense_sections(
+    scene: SilhouetteScene, origins: Tensor, directions: Tensor, distances: Tensor,
+    schedule: StepSchedule, config: AutolabelConfig, poses: RayBoxPoses | None = None,
+) -> SceneRender:
+    """The dense renderer's differentiable part on given sample distances (deterministic)."""
+    render = config.render
+    return scene.render_sections(
+        origins, directions, distances,
         std=schedule.std, temperature=schedule.temperature,
         use_residual=schedule.residual_on, eikonal=schedule.residual_on,
         cos_anneal_ratio=schedule.cos_anneal_ratio, soft=render.soft_union,
-        residual_margin=render.residual_margin, perturb=render.perturb, generator=generator,
-        poses=poses, residual_cutoff=render.residual_softmin_cutoff,
+        residual_margin=render.residual_margin, poses=poses,
+        residual_cutoff=render.residual_softmin_cutoff,
     )
 
 

@@ -156,6 +156,13 @@ class RenderConfig:
     nearest cuboid's + 1 m + k x temperature, 0 farther out: there its soft-union weight is below
     e^-k of the nearest instance's (a speed approximation, about 4e-8 m of scene SDF at k = 20;
     ``SilhouetteScene.residual_reach``). None = everywhere (paper)."""
+    ray_chunk: int | None = None
+    """Rays per chunk of the dense renderer (``paper``): the no-gradient coarse pass evaluates
+    that many rays at a time, and each chunk's silhouette and eikonal terms are rendered and
+    back-propagated on their own, the gradients accumulated (the loss, its gradient and the
+    random samples are those of one pass over all rays, up to float round-off). Smaller tensors:
+    less memory and a faster step on a CPU (bench/autolabel_speed.md). None = all rays at once.
+    The in-box renderer (``fast``, a few hundred rays) ignores it."""
 
 
 @dataclass(frozen=True)

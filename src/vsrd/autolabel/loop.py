@@ -35,12 +35,14 @@ from vsrd.autolabel.components import (
     StepSchedule,
     ViewBoxes,
     components_for,
+    dense_distances,
+    dense_sections,
     project_view_boxes,
     ray_poses,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
-from vsrd.autolabel.losses import projection_loss, silhouette_loss
+from vsrd.autolabel.losses import projection_loss, silhouette_loss, silhouette_loss_part
 from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
@@ -50,7 +52,7 @@ from vsrd.autolabel.robust import (
     silhouette_ray_weights,
     weighted_silhouette_loss,
 )
-from vsrd.autolabel.scene import SceneRender, SilhouetteScene
+from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene, ray_chunks
 from vsrd.autolabel.views import TargetViews
 
 log = logging.getLogger(__name__)
@@ -239,6 +241,57 @@ def total_loss(
     return total
 
 
+def backward_rendered_in_chunks(
+    scene: SilhouetteScene,
+    origins: Float[Tensor, "R 3"],
+    directions: Float[Tensor, "R 3"],
+    poses: RayBoxPoses | None,
+    batch: RayBatch,
+    projected: Float[Tensor, "V N 4"],
+    views: TargetViews,
+    instance_of_box: Int[Tensor, " N"],
+    schedule: StepSchedule,
+    config: AutolabelConfig,
+    generator: torch.Generator,
+    chunks: list[slice],
+) -> dict[str, Float[Tensor, ""]]:
+    """The dense renderer's silhouette and eikonal terms, ``render.ray_chunk`` rays at a time.
+
+    The sample distances of all rays are drawn first (the random draws of one pass); then each
+    chunk is rendered and its share of ``lambda_slh L_slh + lambda_reg L_eik`` back-propagated
+    at once, so the scene's gradients accumulate and only one chunk's graph is alive. Shares:
+    the (weighted) BCE sum of the chunk over the total weight of all rays; the chunk's rays over
+    all rays for the eikonal mean. Returns the terms' values (detached; those of
+    :func:`loss_terms` on all rays up to round-off).
+    """
+    robust, losses = config.robust, config.losses
+    distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
+    targets = batch.targets[:, instance_of_box]
+    weights = silhouette_ray_weights(
+        projected.detach(), views.mask_boxes[:, instance_of_box],
+        views.mask_visible[:, instance_of_box], batch.views, views.image_size, robust,
+        huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
+    )
+    if weights is None:
+        weights = torch.ones_like(targets)
+    total_weight = weights.sum().clamp(min=1e-9)
+    silhouette = eikonal = projected.new_zeros(())
+    for rows in chunks:
+        rendered = dense_sections(scene, origins[rows], directions[rows], distances[rows],
+                                  schedule, config, None if poses is None else poses.rows(rows))
+        chunk_silhouette = silhouette_loss_part(rendered.labels, targets[rows], weights[rows],
+                                                total_weight)
+        loss = losses.silhouette_weight * chunk_silhouette
+        silhouette = silhouette + chunk_silhouette.detach()
+        if schedule.residual_on:
+            chunk_eikonal = rendered.eikonal * ((rows.stop - rows.start) / origins.shape[0])
+            loss = loss + losses.eikonal_weight * chunk_eikonal
+            eikonal = eikonal + chunk_eikonal.detach()
+        # The projection loss and the motion poses share the boxes' graph: keep it.
+        loss.backward(retain_graph=True)
+    return {"silhouette": silhouette, "eikonal": eikonal}
+
+
 def optimise_target(
     views: TargetViews,
     config: AutolabelConfig,
@@ -289,17 +342,28 @@ def optimise_target(
         projected, _ = project_for_masks(view_boxes, views, config)
         if step % parts.rematch_every == 0:
             instance_of_box = match_instances(projected[0], views.mask_boxes[0])
-        rendered = batch = None
+        optimizer.zero_grad(set_to_none=True)
+        rendered = batch = chunked = None
         if sampler is not None:
             batch = sampler.sample(config.rays.rays_per_step, generator)
             origins, directions = rays_in_frame(
                 view_to_aligned, views.intrinsics, batch.views, batch.pixels
             )
-            rendered = render(scene, origins, directions, schedule, config, generator,
-                              poses=ray_poses(view_boxes, batch.views))
+            poses = ray_poses(view_boxes, batch.views)
+            chunks = (ray_chunks(len(origins), config.render.ray_chunk)
+                      if parts.renderer == "dense" else [slice(None)])
+            if len(chunks) > 1:
+                chunked = backward_rendered_in_chunks(
+                    scene, origins, directions, poses, batch, projected, views,
+                    instance_of_box, schedule, config, generator, chunks)
+            else:
+                rendered = render(scene, origins, directions, schedule, config, generator,
+                                  poses=poses)
         terms = loss_terms(projected, views, instance_of_box, rendered, batch, schedule, config)
-        total = total_loss(terms, config, schedule, rendered is not None)
-        optimizer.zero_grad(set_to_none=True)
+        if chunked is not None:
+            terms.update(chunked)
+        # With chunks, the rendered terms are constants here (already back-propagated).
+        total = total_loss(terms, config, schedule, sampler is not None)
         total.backward()
         if finite_gradients(scene):
             optimizer.step()

@@ -112,3 +112,27 @@ def silhouette_loss(
     the sampled pixels, mean over rays and instances (rendered clamped to ``[eps, 1 - eps]``)."""
     clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
     return torch.nn.functional.binary_cross_entropy(clamped, targets)
+
+
+def silhouette_loss_part(
+    rendered: Float[Tensor, "R N"],
+    targets: Float[Tensor, "R N"],
+    weights: Float[Tensor, "R N"],
+    total_weight: Float[Tensor, ""],
+) -> Float[Tensor, ""]:
+    """One part of the rays' share of the (weighted) silhouette BCE: the weighted sum of its
+    terms over ``total_weight``, the weights' sum over all rays. Summed over parts that cover
+    the rays, it is :func:`silhouette_loss` (weights 1) or the weighted BCE of
+    :func:`vsrd.autolabel.robust.weighted_silhouette_loss`.
+
+    Example:
+        >>> r, t = torch.tensor([[0.9, 0.2], [0.4, 0.7]]), torch.tensor([[1.0, 0.0], [0.0, 1.0]])
+        >>> ones = torch.ones(2, 2)
+        >>> parts = sum(silhouette_loss_part(r[i:i + 1], t[i:i + 1], ones[i:i + 1], ones.sum())
+        ...             for i in range(2))
+        >>> bool(torch.isclose(parts, silhouette_loss(r, t)))
+        True
+    """
+    clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
+    terms = torch.nn.functional.binary_cross_entropy(clamped, targets, reduction="none")
+    return (terms * weights).sum() / total_weight

@@ -32,8 +32,8 @@ class RayBoxPoses:
     centre: Float[Tensor, "R N 3"]
     cos_sin: Float[Tensor, "R N 2"]
 
-    def rows(self, index: Tensor) -> "RayBoxPoses":
-        """The poses of a subset of the rays (boolean mask or indices)."""
+    def rows(self, index: Tensor | slice) -> "RayBoxPoses":
+        """The poses of a subset of the rays (boolean mask, indices or a slice)."""
         return RayBoxPoses(self.centre[index], self.cos_sin[index])
 
 
@@ -243,23 +243,57 @@ class SilhouetteScene(nn.Module):
                 ``exp(-residual_cutoff)`` of the nearest box's (:func:`residual_reach`);
                 None = everywhere (exact, the released code).
         """
-        if coarse_samples < 2:
-            raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
-        num_rays = origins.shape[0]
-        coarse = rendering.stratified_samples(
-            num_rays, coarse_samples, near, far,
-            perturb=perturb, generator=generator, dtype=origins.dtype, device=origins.device,
-        )
-        distances = self.coarse_to_fine(
-            origins, directions, coarse, fine_samples, std=std, temperature=temperature,
-            soft=soft, use_residual=use_residual, residual_margin=residual_margin,
-            perturb=perturb, generator=generator, poses=poses, residual_cutoff=residual_cutoff,
+        distances = self.sample_distances(
+            origins, directions, near=near, far=far, coarse_samples=coarse_samples,
+            fine_samples=fine_samples, std=std, temperature=temperature, soft=soft,
+            use_residual=use_residual, residual_margin=residual_margin, perturb=perturb,
+            generator=generator, poses=poses, residual_cutoff=residual_cutoff,
         )
         return self.render_sections(
             origins, directions, distances,
             std=std, temperature=temperature, use_residual=use_residual, eikonal=eikonal,
             cos_anneal_ratio=cos_anneal_ratio, soft=soft, residual_margin=residual_margin,
             poses=poses, residual_cutoff=residual_cutoff,
+        )
+
+    def sample_distances(
+        self,
+        origins: Float[Tensor, "R 3"],
+        directions: Float[Tensor, "R 3"],
+        *,
+        near: float,
+        far: float,
+        coarse_samples: int,
+        fine_samples: int,
+        std: float,
+        temperature: float,
+        soft: bool,
+        use_residual: bool,
+        residual_margin: float | None = None,
+        perturb: bool = True,
+        generator: torch.Generator | None = None,
+        poses: RayBoxPoses | None = None,
+        residual_cutoff: float | None = None,
+        ray_chunk: int | None = None,
+    ) -> Float[Tensor, "R S"]:
+        """Steps 1 and 2 of :meth:`render` (no gradients): the sorted coarse + fine sample
+        distances (metres) of every ray, ``S = coarse_samples + fine_samples``.
+
+        ``ray_chunk``: evaluate the coarse SDF that many rays at a time (same values; smaller
+        tensors). The random draws are made for all rays at once, so the distances do not
+        depend on it.
+        """
+        if coarse_samples < 2:
+            raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
+        coarse = rendering.stratified_samples(
+            origins.shape[0], coarse_samples, near, far,
+            perturb=perturb, generator=generator, dtype=origins.dtype, device=origins.device,
+        )
+        return self.coarse_to_fine(
+            origins, directions, coarse, fine_samples, std=std, temperature=temperature,
+            soft=soft, use_residual=use_residual, residual_margin=residual_margin,
+            perturb=perturb, generator=generator, poses=poses, residual_cutoff=residual_cutoff,
+            ray_chunk=ray_chunk,
         )
 
     def render_in_boxes(
@@ -370,21 +404,28 @@ class SilhouetteScene(nn.Module):
         reach: Bool[Tensor, "R N"] | None = None,
         poses: RayBoxPoses | None = None,
         residual_cutoff: float | None = None,
+        ray_chunk: int | None = None,
     ) -> Float[Tensor, "R S"]:
         """The hierarchical sampling pass of both renderers, without gradients: the scene SDF at
         the sorted ``coarse`` distances gives NeuS weights, ``fine_samples`` more distances are
         drawn from them by inverse CDF; returns the sorted union (``S = C + fine_samples``,
-        metres). ``reach`` as in :meth:`render_sections`."""
+        metres). ``reach`` as in :meth:`render_sections`; ``ray_chunk`` as in
+        :meth:`sample_distances`."""
         union = soft_union if soft else hard_union
         reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
         with torch.no_grad():
-            points = origins[:, None, :] + coarse[..., None] * directions[:, None, :]
-            if reach is None:
-                instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses,
-                                                 residual_reach=reach_m)
-            else:
-                instance_sdf = self.reachable_instance_sdf(points, reach, poses)
-            sdf, _ = union(instance_sdf, temperature)
+            sdf_chunks = []
+            for rows in ray_chunks(origins.shape[0], ray_chunk):
+                points = (origins[rows, None, :]
+                          + coarse[rows, :, None] * directions[rows, None, :])
+                chunk_poses = None if poses is None else poses.rows(rows)
+                if reach is None:
+                    instance_sdf = self.instance_sdf(points, use_residual, residual_margin,
+                                                     poses=chunk_poses, residual_reach=reach_m)
+                else:
+                    instance_sdf = self.reachable_instance_sdf(points, reach[rows], chunk_poses)
+                sdf_chunks.append(union(instance_sdf, temperature)[0])
+            sdf = torch.cat(sdf_chunks)
             alpha = rendering.neus_alpha(sdf[:, :-1], sdf[:, 1:], std)
             weights = rendering.weights_from_alpha(alpha)
             fine = rendering.sample_pdf(
@@ -451,6 +492,22 @@ class SilhouetteScene(nn.Module):
         else:
             eikonal_term = torch.zeros((), dtype=origins.dtype, device=origins.device)
         return SceneRender(labels=rendered, opacity=weights.sum(dim=-1), eikonal=eikonal_term)
+
+
+def ray_chunks(num_rays: int, chunk: int | None) -> list[slice]:
+    """Consecutive slices of ``chunk`` rays covering ``num_rays`` (one slice when ``chunk`` is
+    None or not smaller).
+
+    Example:
+        >>> ray_chunks(5, 2)
+        [slice(0, 2, None), slice(2, 4, None), slice(4, 5, None)]
+        >>> ray_chunks(5, None)
+        [slice(0, 5, None)]
+    """
+    if chunk is not None and chunk < 1:
+        raise ValueError(f"ray_chunk must be a positive number of rays, got {chunk}")
+    step = max(1, num_rays if chunk is None else min(chunk, num_rays))
+    return [slice(start, min(start + step, num_rays)) for start in range(0, max(num_rays, 1), step)]
 
 
 def _local_per_ray(points: Float[Tensor, "R S 3"], poses: RayBoxPoses) -> Float[Tensor, "N R S 3"]:
