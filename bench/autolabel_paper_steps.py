@@ -52,11 +52,12 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
         base, render=dataclasses.replace(base.render, residual_softmin_cutoff=cutoff,
                                          ray_chunk=ray_chunk),
         optim=dataclasses.replace(base.optim, log_every=1))
-    wall, cpu = [], []
+    wall, cpu, faults = [], [], []
 
     def after(step: int, scene) -> bool:
         wall.append(time.perf_counter())
         cpu.append(time.process_time())
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
         return step >= steps
 
     components.INITIALISERS["bench-on-cars"] = lambda views_, config_: start
@@ -66,6 +67,7 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     try:
         wall.append(time.perf_counter())
         cpu.append(time.process_time())
+        faults.append(resource.getrusage(resource.RUSAGE_SELF).ru_minflt)
         boxes = loop.optimise_target(
             views, config, components=LoopComponents("bench-on-cars", "dense", "static",
                                                      "bench-after", rematch_every=1))
@@ -74,6 +76,11 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     wall_steps, cpu_steps = np.diff(wall)[1:], np.diff(cpu)[1:]
     return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "steps": len(wall_steps),
             "wall_s_per_step": float(wall_steps.mean()), "cpu_s_per_step": float(cpu_steps.mean()),
+            # minor page faults: fresh memory pages the step touched (large tensors are mapped
+            # and returned to the system on every allocation)
+            "page_faults_per_step": float(np.diff(faults)[1:].mean()),
+            # the process's peak so far: the first row's is its own peak (list the lean one first)
+            "max_rss_mb_so_far": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
             "losses": [record["total"] for record in boxes.loss_history],
             "load_average": os.getloadavg()[0]}
 
@@ -103,6 +110,7 @@ def main() -> None:
                 print(f"step {at}+, cutoff {text}, ray chunk {chunk_text}: "
                       f"{row['wall_s_per_step']:.2f} s wall, "
                       f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
+                      f"{row['page_faults_per_step']:.0f} page faults per step, "
                       f"load {row['load_average']:.1f}", flush=True)
         exact = next(r for r in rows if r["at"] == at and r["cutoff"] is None
                      and r["ray_chunk"] is None)

@@ -25,6 +25,9 @@ def test_paper_preset_matches_design_md():
     assert (res.distance_scale, res.output_offset) == (100.0, 1.0)
     assert (ren.near, ren.far, ren.coarse_samples, ren.fine_samples) == (0.0, 100.0, 100, 100)
     assert (ren.std_start, ren.std_end, ren.temperature_start, ren.temperature_end) == (1.0, 0.1, 1.0, 0.1)
+    # Not a released value but a way to compute it: 1000 rays in 8 chunks, the same losses to
+    # round-off (tests/test_autolabel_pinned_losses.py).
+    assert ren.ray_chunk == 125
     assert (loss.projection_weight, loss.huber_weight, loss.diou_weight) == (1.0, 1.0, 0.1)
     assert (loss.silhouette_weight, loss.eikonal_weight) == (1.0, 0.01)
     assert loss.use_silhouette and loss.use_residual

@@ -358,9 +358,16 @@ class AutolabelConfig:
         return dataclasses.replace(self, optim=optim)
 
 
+PAPER_RAY_CHUNK = 125
+"""``paper``'s ``render.ray_chunk``: its 1000 rays in 8 chunks. The same losses as one pass (within
+1e-7 relative over 6 steps), a residual step 1.27x faster on a CPU and its peak memory 6.1 ->
+1.7 GB at 8 cars (bench/autolabel_speed.md, "Ray chunks")."""
+
+
 def paper_preset() -> AutolabelConfig:
-    """The released code's values (DESIGN.md), unchanged."""
-    return AutolabelConfig(preset="paper")
+    """The released code's values (DESIGN.md), unchanged; its 1000 rays are rendered and
+    back-propagated :data:`PAPER_RAY_CHUNK` at a time (the same numbers to round-off)."""
+    return AutolabelConfig(preset="paper", render=RenderConfig(ray_chunk=PAPER_RAY_CHUNK))
 
 
 def quick_preset() -> AutolabelConfig:
