@@ -112,10 +112,10 @@ def main() -> None:
                       f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
                       f"{row['page_faults_per_step']:.0f} page faults per step, "
                       f"load {row['load_average']:.1f}", flush=True)
-        exact = next(r for r in rows if r["at"] == at and r["cutoff"] is None
-                     and r["ray_chunk"] is None)
+        exact = next((r for r in rows if r["at"] == at and r["cutoff"] is None
+                      and r["ray_chunk"] is None), None)
         for row in rows:
-            if row["at"] == at and row is not exact:
+            if exact is not None and row["at"] == at and row is not exact:
                 diff = max(abs(a - b) / abs(b) for a, b in zip(row["losses"], exact["losses"]))
                 row["max_relative_loss_difference"] = diff
                 print(f"  cutoff {row['cutoff']}, ray chunk {row['ray_chunk']}: losses of all "
