@@ -242,17 +242,36 @@ def project_mask_boxes(
     config: RobustConfig,
 ) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
     """:func:`clearance_projected_boxes` of static boxes (``centre`` (N, 3)) or of boxes given
-    per view (``centre`` (V, N, 3), ``yaw`` (V, N), as a motion model gives them)."""
+    per view (``centre`` (V, N, 3), ``yaw`` (V, N), as a motion model gives them: view ``v``
+    sees box ``n`` at ``centre[v, n]``, ``yaw[v, n]``).
+
+    The per-view case is one batched call (``torch.func.vmap`` of
+    :func:`clearance_projected_boxes` over the views, each view with its own boxes and its own
+    ``aligned_to_view[v]``), equal to looping over the views, differentiable as usual.
+
+    Example:
+        >>> eye = torch.eye(4).repeat(2, 1, 1); eye[1, 0, 3] = 1.0
+        >>> k = torch.tensor([[500.0, 0, 500], [0, 500.0, 200], [0, 0, 1]])
+        >>> centre = torch.tensor([[[0.0, 0.8, 10.0]], [[0.5, 0.8, 10.0]]])
+        >>> size, yaw = torch.tensor([[4.0, 1.6, 1.8]]), torch.tensor([[0.3], [0.3]])
+        >>> boxes, valid = project_mask_boxes(centre, size, yaw, eye, k, (1000, 400), 0.1,
+        ...                                   RobustConfig(ground_clearance=0.3))
+        >>> loop = [clearance_projected_boxes(centre[v], size, yaw[v], eye[v:v + 1], k,
+        ...                                   (1000, 400), 0.1, RobustConfig(ground_clearance=0.3))[0]
+        ...         for v in range(2)]
+        >>> bool(torch.allclose(boxes, torch.cat(loop))), valid.shape
+        (True, torch.Size([2, 1]))
+    """
     if centre.dim() == 2:
         return clearance_projected_boxes(centre, size, yaw, aligned_to_view, intrinsics,
                                          image_size, near, config)
-    per_view = [
-        clearance_projected_boxes(centre[v], size, yaw[v], aligned_to_view[v:v + 1], intrinsics,
-                                  image_size, near, config)
-        for v in range(aligned_to_view.shape[0])
-    ]
-    return (torch.cat([boxes for boxes, _ in per_view]),
-            torch.cat([valid for _, valid in per_view]))
+
+    def one_view(view_centre: Tensor, view_yaw: Tensor, to_view: Tensor) -> tuple[Tensor, Tensor]:
+        boxes, valid = clearance_projected_boxes(view_centre, size, view_yaw, to_view[None],
+                                                 intrinsics, image_size, near, config)
+        return boxes[0], valid[0]
+
+    return torch.func.vmap(one_view)(centre, yaw, aligned_to_view)
 
 
 def silhouette_ray_weights(
