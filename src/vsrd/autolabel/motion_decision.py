@@ -112,29 +112,69 @@ def fit_moving_hypothesis(
         ``(centre, size, yaw, speed, yaw_rate, loss)`` of the winners at the target time, the
         centre on the ground, detached; ``loss`` per box.
     """
-    num_boxes, hypotheses = centre.shape[0], max(config.yaw_hypotheses, 1)
+    return fit_ground_hypotheses(
+        centre, size, yaw, mask_boxes, mask_visible, aligned_to_view, intrinsics, image_size, dt,
+        location_range, half_size_range, (False,), config=config, near=near,
+        huber_weight=huber_weight, diou_weight=diou_weight, project=project,
+    )[0]
+
+
+def fit_ground_hypotheses(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, " N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    dt: Float[Tensor, " V"],
+    location_range: tuple[tuple[float, float], ...],
+    half_size_range: tuple[tuple[float, float], ...],
+    held: tuple[bool, ...],
+    *,
+    config: MotionConfig = MotionConfig(),
+    near: float = 0.1,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+    project=project_boxes_per_view,
+) -> list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]]:
+    """:func:`fit_moving_hypothesis` of several copies of the boxes in one batched Adam run:
+    copy ``g`` moves freely, or, where ``held[g]``, has its speed and yaw rate held at zero (a
+    parked car on the ground: :func:`grounded_static_loss`). The per-box losses are summed, so
+    every copy's fit is the one a run of its own gives; one run costs about what one copy costs.
+
+    Returns:
+        per copy, ``(centre, size, yaw, speed, yaw_rate, loss)`` as :func:`fit_moving_hypothesis`.
+    """
+    num_boxes, hypotheses, copies = centre.shape[0], max(config.yaw_hypotheses, 1), len(held)
     if num_boxes == 0:
         empty = centre.new_zeros(0)
-        return centre, size, yaw, empty, empty, empty
+        return [(centre, size, yaw, empty, empty, empty) for _ in held]
+    # Stacked hypothesis-major, then copy-major: index = (h * copies + g) * N + n.
+    width = copies * num_boxes
     offsets = torch.arange(hypotheses, dtype=centre.dtype) * (torch.pi / hypotheses)
-    all_yaw = (yaw[None, :] + offsets[:, None]).reshape(-1)
-    count = num_boxes * hypotheses
+    all_yaw = (yaw.repeat(copies)[None, :] + offsets[:, None]).reshape(-1)
+    count = width * hypotheses
     boxes = BoxParameters(
-        count, location_range, half_size_range, centre.detach().repeat(hypotheses, 1),
-        size.detach().repeat(hypotheses, 1), all_yaw.detach(),
+        count, location_range, half_size_range, centre.detach().repeat(copies * hypotheses, 1),
+        size.detach().repeat(copies * hypotheses, 1), all_yaw.detach(),
     ).to(centre.device)
     motion = MotionParameters(
         torch.ones(count, dtype=torch.bool), config.max_speed, config.max_yaw_rate,
         use_yaw_rate=config.use_yaw_rate,
     ).to(centre.device)
+    free = ~torch.tensor(held, dtype=torch.bool, device=centre.device)
+    allowed = free.repeat_interleave(num_boxes).repeat(hypotheses).to(centre.dtype)
     optimizer = torch.optim.Adam([*boxes.parameters(), *motion.parameters()], lr=config.search_lr)
-    targets = mask_boxes.repeat(1, hypotheses, 1)
-    visible = mask_visible.repeat(1, hypotheses)
+    targets = mask_boxes.repeat(1, copies * hypotheses, 1)
+    visible = mask_visible.repeat(1, copies * hypotheses)
     moving = torch.ones(count, dtype=torch.bool, device=centre.device)
 
     def decoded() -> tuple[Tensor, ...]:
         box_centre, box_size, box_yaw = boxes.decode()
         speed, yaw_rate = motion.decode()
+        speed, yaw_rate = speed * allowed, yaw_rate * allowed
         view_centre, view_yaw = boxes_at_views(
             box_centre, box_size, box_yaw, speed, yaw_rate, moving, dt, config.camera_height
         )
@@ -150,12 +190,16 @@ def fit_moving_hypothesis(
         )
 
     best_loss, index = fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses,
-                                      num_boxes)
+                                      width)
     with torch.no_grad():
         box_centre, box_size, box_yaw, speed, yaw_rate, *_ = decoded()
         grounded = on_ground(box_centre, box_size, moving, config.camera_height)
-        return (grounded[index], box_size[index], box_yaw[index], speed[index],
-                yaw_rate[index], best_loss)
+        results = []
+        for g in range(copies):
+            pick = index[g * num_boxes:(g + 1) * num_boxes]
+            results.append((grounded[pick], box_size[pick], box_yaw[pick], speed[pick],
+                            yaw_rate[pick], best_loss[g * num_boxes:(g + 1) * num_boxes]))
+        return results
 
 
 def static_projection_loss(
@@ -255,13 +299,15 @@ def decide_motion(
             config=init, **static_projection,
         )
     static_loss = static_projection_loss(*static, *geometry, **static_projection)
-    *moving, moving_loss = fit_moving_hypothesis(
+    # The moving fit and, with grounded_static, the same fit held parked: one batched run.
+    fits = fit_ground_hypotheses(
         *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
-        config.boxes.half_size_range, config=motion, **moving_projection,
+        config.boxes.half_size_range, (False, True) if motion.grounded_static else (False,),
+        config=motion, **moving_projection,
     )
+    *moving, moving_loss = fits[0]
     if motion.grounded_static:
-        static_loss = torch.minimum(static_loss, grounded_static_loss(
-            single, geometry, views.timestamps.to(dtype), config, moving_projection))
+        static_loss = torch.minimum(static_loss, fits[1][-1])
     return choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
 
 
@@ -273,6 +319,8 @@ def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tens
     rests on the ground plane (from the single-view estimate). Against this hypothesis it gains
     only by moving, so a parked car whose free static fit is poor (truncated, far, occluded) is
     not called moving for the ground plane's sake (``MotionConfig.grounded_static``).
+    (:func:`decide_motion` fits it together with the moving hypothesis in one batched run,
+    :func:`fit_ground_hypotheses`; this is the same fit on its own.)
     """
     held = dataclasses.replace(config.motion, max_speed=0.0, max_yaw_rate=0.0)
     *_, loss = fit_moving_hypothesis(
