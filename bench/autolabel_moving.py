@@ -76,6 +76,9 @@ ROWS = {
     "motion-1-yaw": lambda: _with_motion(yaw_hypotheses=1),
     "motion-ratio-0.8": lambda: _with_motion(loss_ratio=0.8, min_loss_gain=0.0),
     "motion-yaw-rate-1.2": lambda: _with_motion(max_yaw_rate=1.2),
+    "motion-grounded-start": lambda: _with_motion(grounded_static_start=1.1),
+    "motion-wheel-contact-grounded-start": lambda: _wheel_contact(
+        _with_motion(grounded_static_start=1.1)),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model; the others change one design choice of it."""

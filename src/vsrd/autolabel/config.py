@@ -451,6 +451,13 @@ class MotionConfig:
     held at zero) and compares the moving hypothesis with the better static one, so a box is
     called moving for moving, not for the ground plane (False: against the initialiser's free
     static fit only)."""
+    grounded_static_start: float = 0.0
+    """With ``grounded_static``: a box kept static starts the loop from the grounded static fit
+    (resting on the ground plane) instead of the initialiser's free one where the grounded fit's
+    projection loss is at most this factor times the free fit's (0: never). A free projection
+    fit can float above the road at the wrong depth (a car that moved during part of the views,
+    the mask bottom read as the box's end); on the ground its depth is fixed by the mask's
+    bottom edge."""
     confidence: Literal["paper", "ground-contact"] = "paper"
     """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
     static boxes) or ground-contact (that times the expected BEV overlap under the depth

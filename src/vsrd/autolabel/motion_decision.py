@@ -47,6 +47,8 @@ class MotionStart:
         speed, yaw_rate: its motion (0 for static boxes), m/s and rad/s.
         moving: whether the moving hypothesis was chosen.
         static_loss, moving_loss: per-box projection loss of each hypothesis (pixels-ish).
+        grounded: static boxes whose static hypothesis is the grounded static fit
+            (``MotionConfig.grounded_static_start``), not the initialiser's.
     """
 
     centre: Tensor
@@ -57,6 +59,7 @@ class MotionStart:
     moving: Tensor
     static_loss: Tensor
     moving_loss: Tensor
+    grounded: Tensor | None = None
 
 
 def select_moving(
@@ -306,9 +309,18 @@ def decide_motion(
         config=motion, **moving_projection,
     )
     *moving, moving_loss = fits[0]
+    grounded = torch.zeros_like(moving_loss, dtype=torch.bool)
     if motion.grounded_static:
-        static_loss = torch.minimum(static_loss, fits[1][-1])
-    return choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+        held_loss = fits[1][-1]
+        if motion.grounded_static_start > 0:
+            grounded = held_loss <= motion.grounded_static_start * static_loss
+            pick = lambda g, s: torch.where(  # noqa: E731
+                grounded.reshape(-1, *[1] * (g.dim() - 1)), g, s.to(g.dtype))
+            static = tuple(pick(g, s) for g, s in zip(fits[1][:3], static))
+        static_loss = torch.minimum(static_loss, held_loss)
+    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    chosen.grounded = grounded & ~chosen.moving
+    return chosen
 
 
 def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tensor, " N"]:
@@ -341,8 +353,9 @@ def motion_start(
     motion = config.motion
     chosen = decide_motion(start, views, config, start_is_static_fit)
     flags = chosen.moving
+    replaced = flags if chosen.grounded is None else flags | chosen.grounded
     keep = lambda new, old: torch.where(  # noqa: E731
-        flags.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
+        replaced.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
     new_start = (keep(chosen.centre, start[0]), keep(chosen.size, start[1]),
                  keep(chosen.yaw, start[2]))
     parameters = MotionParameters(

@@ -1,0 +1,70 @@
+"""MotionConfig.grounded_static_start: a box kept static starts the loop from the grounded
+static fit where that fit explains the masks about as well as the free one."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import torch
+
+from vsrd.autolabel.config import MotionConfig, fast_preset
+from vsrd.autolabel.motion import boxes_at_views, project_boxes_per_view
+from vsrd.autolabel.motion_decision import motion_start
+from vsrd.autolabel.views import TargetViews
+
+INTRINSICS = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
+IMAGE_SIZE = (640, 240)
+CAMERA_HEIGHT = 1.55
+
+
+def _views_and_truth():
+    """A camera driving at 10 m/s; one parked car, one driving ahead at 9 m/s."""
+    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
+    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
+    aligned_to_view[:, 2, 3] = -10.0 * dt
+    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
+    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
+    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
+    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
+                                           torch.zeros(2), torch.tensor([False, True]), dt,
+                                           CAMERA_HEIGHT)
+    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
+                                                 INTRINSICS, IMAGE_SIZE, 0.1)
+    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
+                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
+                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
+                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    return views, truth, size, yaw
+
+
+def test_a_floating_static_start_is_replaced_by_the_grounded_fit_only_when_asked():
+    views, truth, size, yaw = _views_and_truth()
+    # The free static start of the parked car floats 0.3 m up and 3 m short (a poor free fit).
+    poor = (truth + torch.tensor([[0.0, -0.3, -3.0], [0.0, 0.0, -3.0]]), size, yaw)
+    starts = {}
+    for factor in (0.0, 1.1):
+        config = dataclasses.replace(fast_preset(), motion=MotionConfig(
+            camera_height=CAMERA_HEIGHT, grounded_static_start=factor))
+        (centre, fitted_size, _), motion = motion_start(poor, views, config,
+                                                        start_is_static_fit=True)
+        assert motion.moving.tolist() == [False, True]
+        starts[factor] = centre
+        sizes = fitted_size
+    # Off: the parked car keeps the initialiser's start exactly.
+    torch.testing.assert_close(starts[0.0][0], poor[0][0])
+    # On: it starts on the ground near its true place; the moving car is unaffected.
+    parked = starts[1.1][0]
+    assert abs(float(parked[1] + sizes[0, 1] / 2) - CAMERA_HEIGHT) < 1e-4
+    assert abs(float(parked[2] - truth[0, 2])) < 0.7
+    torch.testing.assert_close(starts[1.1][1], starts[0.0][1])
+
+
+def test_a_good_free_static_start_is_kept():
+    """Where the free fit is already exact, the grounded one is no better than 1.1 times it only
+    if it is as exact; a start at the truth stays (to within the fit's precision)."""
+    views, truth, size, yaw = _views_and_truth()
+    config = dataclasses.replace(fast_preset(), motion=MotionConfig(
+        camera_height=CAMERA_HEIGHT, grounded_static_start=1.1))
+    (centre, _, _), _ = motion_start((truth.clone(), size, yaw), views, config, True)
+    assert float((centre[0] - truth[0]).abs().max()) < 0.3
