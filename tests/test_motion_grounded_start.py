@@ -68,3 +68,16 @@ def test_a_good_free_static_start_is_kept():
         camera_height=CAMERA_HEIGHT, grounded_static_start=1.1))
     (centre, _, _), _ = motion_start((truth.clone(), size, yaw), views, config, True)
     assert float((centre[0] - truth[0]).abs().max()) < 0.3
+
+
+def test_a_free_start_already_on_the_ground_keeps_its_place_with_a_float_threshold():
+    """With grounded_static_start_float, only a free fit floating off the ground is replaced:
+    the parked car's poor start floats 0.3 m up (replaced at 0.1 m, kept at 0.5 m)."""
+    views, truth, size, yaw = _views_and_truth()
+    poor = (truth + torch.tensor([[0.0, -0.3, -3.0], [0.0, 0.0, -3.0]]), size, yaw)
+    for threshold, replaced in ((0.1, True), (0.5, False)):
+        config = dataclasses.replace(fast_preset(), motion=MotionConfig(
+            camera_height=CAMERA_HEIGHT, grounded_static_start=1.1,
+            grounded_static_start_float=threshold))
+        (centre, _, _), _ = motion_start(poor, views, config, True)
+        assert bool((centre[0] - poor[0][0]).abs().max() > 0.5) == replaced

@@ -458,6 +458,10 @@ class MotionConfig:
     fit can float above the road at the wrong depth (a car that moved during part of the views,
     the mask bottom read as the box's end); on the ground its depth is fixed by the mask's
     bottom edge."""
+    grounded_static_start_float: float = 0.0
+    """...and only where the free fit's bottom is more than this far (metres) off the ground
+    plane (``camera_height`` below the camera): a free fit already on the ground keeps its
+    place (0: wherever the loss test passes)."""
     confidence: Literal["paper", "ground-contact"] = "paper"
     """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
     static boxes) or ground-contact (that times the expected BEV overlap under the depth

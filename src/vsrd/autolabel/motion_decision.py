@@ -313,7 +313,9 @@ def decide_motion(
     if motion.grounded_static:
         held_loss = fits[1][-1]
         if motion.grounded_static_start > 0:
-            grounded = held_loss <= motion.grounded_static_start * static_loss
+            bottom = static[0][:, 1] + static[1][:, 1] / 2
+            floats = (bottom - motion.camera_height).abs() > motion.grounded_static_start_float
+            grounded = (held_loss <= motion.grounded_static_start * static_loss) & floats
             pick = lambda g, s: torch.where(  # noqa: E731
                 grounded.reshape(-1, *[1] * (g.dim() - 1)), g, s.to(g.dtype))
             static = tuple(pick(g, s) for g, s in zip(fits[1][:3], static))
