@@ -67,3 +67,33 @@ def test_clearance_raises_the_bottom_of_the_per_view_boxes():
                                        RobustConfig(ground_clearance=0.25))
     inside = valid & (plain[..., 3] < IMAGE[1] - 1)
     assert bool((raised[..., 3][inside] < plain[..., 3][inside]).all())
+
+
+def test_clearance_boxes_are_the_union_of_the_body_and_the_wheel_contacts():
+    """clearance_projected_boxes projects body and wheel contacts in one call; the result is the
+    union of the two boxes projected one by one (reference written out here)."""
+    from vsrd.geometry import project_boxes
+
+    config = RobustConfig(ground_clearance=0.25)
+    centre, size, yaw, to_view = _scene()
+    centre, yaw, to_view = centre[3].detach(), yaw[3].detach(), to_view[3:4]
+    size = size.detach()
+    mine, mine_valid = clearance_projected_boxes(centre, size, yaw, to_view, K, IMAGE, 0.1, config)
+    lift = torch.zeros_like(centre)
+    lift[:, 1] = 0.25 / 2
+    body_size = size.clone()
+    body_size[:, 1] -= 0.25
+    body, body_valid = project_boxes(centre - lift, body_size, yaw, to_view, K, IMAGE, 0.1)
+    drop = torch.zeros_like(centre)
+    drop[:, 1] = size[:, 1] / 2 - 0.005
+    wheel_size = torch.stack([size[:, 0] * (1 - 2 * config.wheel_inset_length),
+                              torch.full_like(size[:, 0], 0.01),
+                              size[:, 2] - 2 * config.wheel_inset_width], dim=-1)
+    wheels, wheels_valid = project_boxes(centre + drop, wheel_size, yaw, to_view, K, IMAGE, 0.1)
+    both = body_valid & wheels_valid
+    assert both.any()
+    union = torch.stack([torch.minimum(body[..., 0], wheels[..., 0]), body[..., 1],
+                         torch.maximum(body[..., 2], wheels[..., 2]),
+                         torch.maximum(body[..., 3], wheels[..., 3])], dim=-1)
+    torch.testing.assert_close(mine[both], union[both], rtol=0, atol=1e-9)
+    assert torch.equal(mine_valid, body_valid | wheels_valid)

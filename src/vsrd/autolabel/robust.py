@@ -185,8 +185,6 @@ def clearance_projected_boxes(
     clearance = torch.minimum(torch.full_like(size[:, 1], config.ground_clearance), 0.5 * size[:, 1])
     body_centre = torch.stack([centre[:, 0], centre[:, 1] - clearance / 2, centre[:, 2]], dim=-1)
     body_size = torch.stack([size[:, 0], size[:, 1] - clearance, size[:, 2]], dim=-1)
-    body, body_valid = project_boxes(body_centre, body_size, yaw, aligned_to_view, intrinsics,
-                                     image_size, near)
     thin = 1e-2
     wheel_centre = torch.stack([centre[:, 0], centre[:, 1] + size[:, 1] / 2 - thin / 2, centre[:, 2]],
                                dim=-1)
@@ -195,8 +193,13 @@ def clearance_projected_boxes(
         torch.full_like(size[:, 1], thin),
         (size[:, 2] - 2 * config.wheel_inset_width).clamp(min=thin),
     ], dim=-1)
-    wheels, wheels_valid = project_boxes(wheel_centre, wheel_size, yaw, aligned_to_view,
-                                         intrinsics, image_size, near)
+    # Body and wheel contacts in one projection (half the kernel launches of two).
+    both_boxes, both_valid = project_boxes(
+        torch.cat([body_centre, wheel_centre]), torch.cat([body_size, wheel_size]),
+        torch.cat([yaw, yaw]), aligned_to_view, intrinsics, image_size, near)
+    count = centre.shape[0]
+    body, wheels = both_boxes[:, :count], both_boxes[:, count:]
+    body_valid, wheels_valid = both_valid[:, :count], both_valid[:, count:]
     both = body_valid & wheels_valid
     union = torch.stack([
         torch.minimum(body[..., 0], wheels[..., 0]), body[..., 1],
