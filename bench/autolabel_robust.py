@@ -73,14 +73,30 @@ DATA = {
     "segmenter": SynthConfig(progress=False, **SEGMENTER),
     "segmenter+pose": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE),
     "segmenter+pose+drift": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE, **DRIFT),
+    # The segmenter noise one component at a time (exact data + that component, its preset value):
+    "seg-head": SynthConfig(progress=False, mask_head_resolution=SEGMENTER["mask_head_resolution"]),
+    "seg-jitter": SynthConfig(progress=False, mask_jitter_px=SEGMENTER["mask_jitter_px"],
+                              mask_jitter_scale_px=SEGMENTER["mask_jitter_scale_px"]),
+    "seg-miss": SynthConfig(progress=False, mask_miss_area_px=SEGMENTER["mask_miss_area_px"]),
+    "seg-ids": SynthConfig(progress=False, mask_id_switch_probability=SEGMENTER["mask_id_switch_probability"],
+                           mask_split_probability=SEGMENTER["mask_split_probability"]),
+    "seg-fp": SynthConfig(progress=False, mask_false_positives=SEGMENTER["mask_false_positives"]),
+    "seg-merge": SynthConfig(progress=False, mask_merge_probability=SEGMENTER["mask_merge_probability"]),
 }
 """The bench sequences: the default ``vsrd synth`` scene (60 frames, 1408x376, seed 0) with the
-generator's own pose / mask noise options."""
+generator's own pose / mask noise options; ``seg-*`` = exact data plus one component of
+``--mask-noise segmenter`` (``seg-ids`` = id switches and splits) for the component ablation."""
 
 
 def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
     """The ``fast`` preset with some :class:`RobustConfig` fields set (one piece of the ablation)."""
     return lambda: dataclasses.replace(fast_preset(), robust=RobustConfig(**pieces))
+
+
+def static_robust_with(**pieces) -> AutolabelConfig:
+    """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set."""
+    config = robust_preset().with_motion(False)
+    return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
 
 CONFIGS = {
@@ -91,10 +107,17 @@ CONFIGS = {
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
     "+groups": fast_with(min_track_frames=3, max_mask_gap=2),
     "+confidence": fast_with(confidence="view-consistency"),
+    "new-static": lambda: robust_preset().with_motion(False),
+    "old-static": lambda: fast_with()().with_motion(False),
+    "new-static+relink": lambda: static_robust_with(relink_max_gap=3),
+    "new-static+merge": lambda: static_robust_with(merge_max_gap=2),
+    "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2),
 }
 """old = the ``fast`` preset with every robust piece off (``fast`` before this bench's decision);
 new = the ``robust`` preset (``fast`` + every robust piece);
-``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation)."""
+``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation);
+``*-static``: the same with the motion model off (a static world: cheaper, for the component
+ablation of the static cars' AP)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
@@ -116,13 +139,57 @@ def evaluate(truth, moving, out: Path, sequence_name: str, frames: list[int]) ->
         path = label_path(out, sequence_name, frame)
         predictions.append(read_kitti_labels(path) if path.is_file() else [])
     ap = evaluate_frames(truth, predictions, gt_moving=moving, objects="static").ap["AP40"]
-    summary = calibration_summary(match_labels(truth, predictions, moving))
+    matched = match_labels(truth, predictions, moving)
+    summary = calibration_summary(matched)
     summary.pop("table")
     return {
         "static_ap": {metric: (ap[metric]["0.5"]["easy"], ap[metric]["0.5"]["hard"])
                       for metric in ("bev", "3d")},
         **summary,
+        "easy_breakdown": easy_breakdown(truth, moving, predictions, matched),
     }
+
+
+EASY_MIN_HEIGHT = 40.0
+"""KITTI Easy: 2D box (here the exact mask's) at least 40 px high (the GT has occlusion 0)."""
+
+
+def easy_breakdown(truth, moving, predictions, matched) -> dict:
+    """Where static Easy AP_BEV@0.5 goes, per static Easy GT car of the evaluated frames: ``hit``
+    (paired, BEV IoU >= 0.5), ``poor`` (paired, IoU < 0.5), ``unlabeled`` (no prediction paired);
+    for the poor ones the median absolute depth / lateral / yaw (deg, folded to [0, 90]) /
+    length error, and the share with a depth error over 1 m or a yaw error over 30 degrees;
+    ``extra``: predictions paired with no GT car at all (fitted to a false blob, a split half).
+    Pairs from :func:`vsrd.calibration.match_labels` (Hungarian on BEV IoU, each frame)."""
+    pair = {(m.frame, m.truth): (m.prediction, m.bev_iou) for m in matched if m.truth >= 0}
+    counts = {"easy_gt": 0, "hit": 0, "poor": 0, "unlabeled": 0,
+              "extra": sum(m.truth < 0 for m in matched)}
+    errors = []
+    for frame, (gt, flags) in enumerate(zip(truth, moving)):
+        for index, (label, is_moving) in enumerate(zip(gt, flags)):
+            if is_moving or label.box2d[3] - label.box2d[1] < EASY_MIN_HEIGHT:
+                continue
+            counts["easy_gt"] += 1
+            if (frame, index) not in pair:
+                counts["unlabeled"] += 1
+                continue
+            prediction, iou = pair[(frame, index)]
+            if iou >= 0.5:
+                counts["hit"] += 1
+                continue
+            counts["poor"] += 1
+            p, t = predictions[frame][prediction], label
+            turn = abs((p.rotation_y - t.rotation_y + np.pi / 2) % np.pi - np.pi / 2)
+            errors.append((abs(p.centre[2] - t.centre[2]), abs(p.centre[0] - t.centre[0]),
+                           float(np.degrees(turn)), p.size_lhw[0] - t.size_lhw[0], iou))
+    if errors:
+        e = np.array(errors)
+        counts["poor_median"] = {"depth": float(np.median(e[:, 0])), "lateral": float(np.median(e[:, 1])),
+                                 "yaw_deg": float(np.median(e[:, 2])), "length": float(np.median(e[:, 3])),
+                                 "iou": float(np.median(e[:, 4]))}
+        counts["poor_depth_over_1m"] = float(np.mean(e[:, 0] > 1.0))
+        counts["poor_yaw_over_30"] = float(np.mean(e[:, 2] > 30.0))
+    return counts
 
 
 def box_errors(records: list[dict], ground_truth, true_poses, image_width: int) -> list[dict]:
@@ -317,6 +384,23 @@ def print_table(report: dict) -> None:
                   f"{num(r.get('labeled_share'), '.0%')} | "
                   f"{num(bias['near_yaw_over_30'], '.0%')} of {bias['near_boxes']} | "
                   f"{num(bias['median_length_error'], '+.2f')} m |")
+    print("\nStatic Easy GT cars of the evaluated frames (``easy_breakdown``): hit = paired with "
+          "BEV IoU >= 0.5, poor = paired below 0.5 (median |depth| / |lateral| / yaw error / "
+          "length error of those), unlabeled = no label paired; extra = labels paired with no car\n")
+    print("| data | config | Easy GT | hit | poor | unlabeled | extra labels | poor: depth / lateral m, "
+          "yaw deg, length m | poor with depth > 1 m / yaw > 30 deg |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for data, entry in report["data"].items():
+        for name, r in entry.items():
+            b = r.get("easy_breakdown")
+            if b is None:
+                continue
+            m = b.get("poor_median")
+            errors = (f"{m['depth']:.2f} / {m['lateral']:.2f}, {m['yaw_deg']:.0f}, {m['length']:+.2f}"
+                      if m else "-")
+            shares = (f"{b['poor_depth_over_1m']:.0%} / {b['poor_yaw_over_30']:.0%}" if m else "-")
+            print(f"| {data} | {name} | {b['easy_gt']} | {b['hit']} | {b['poor']} | {b['unlabeled']} | "
+                  f"{b['extra']} | {errors} | {shares} |")
 
 
 if __name__ == "__main__":

@@ -300,6 +300,16 @@ class RobustConfig:
     """An id missing in at most this many consecutive frames between frames where it has a mask
     counts as present for the group keys and co-visibility
     (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
+    relink_max_gap: int = 0
+    """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
+    starts within this many frames after another's ended, boxes overlapping by at least
+    ``relink_min_iou``, is read as that id; 0 = off (released code: every id its own car)."""
+    relink_min_iou: float = 0.3
+    """...the IoU of the old track's last and the new track's first mask box."""
+    merge_max_gap: int = 0
+    """Merged neighbours split before planning (:func:`vsrd.autolabel.tracks.merge_repairs`): a
+    car missing in a frame, with masks within this many frames before and after, whose
+    interpolated box lies inside a grown mask of another id, gets its pixels back; 0 = off."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)

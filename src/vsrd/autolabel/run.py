@@ -45,6 +45,7 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
 from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
+from vsrd.autolabel.tracks import relink_sequence
 from vsrd.autolabel.view_confidence import score_view_consistency
 from vsrd.autolabel.views import RefinedMasks, load_views
 from vsrd.data.kitti_labels import KittiObject, write_text_atomic
@@ -91,7 +92,10 @@ def optimise_and_score(
     on_log: Callable[[dict[str, float]], None] | None = None,
 ) -> LabeledTarget:
     """The route of one target: views (masks refined once per frame) -> the loop -> one
-    projection into the group -> confidence and labels -> record. Writes nothing."""
+    projection into the group -> confidence and labels -> record. Writes nothing. With
+    ``config.robust.relink_max_gap`` the masks are read with id switches relinked
+    (:func:`~vsrd.autolabel.tracks.relink_sequence`), as :func:`plan_targets` plans them."""
+    sequence = relinked(sequence, config)
     masks = RefinedMasks(sequence, config.targets.class_name)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
@@ -163,6 +167,15 @@ def select_targets(
     return [mine[i] for i in spread_evenly(list(range(len(mine))), max_targets)] if max_targets else []
 
 
+def relinked(sequence: Sequence, config: AutolabelConfig) -> Sequence:
+    """``sequence`` read with its id switches relinked (``config.robust.relink_max_gap``) and
+    merged neighbours split (``merge_max_gap``) (:func:`vsrd.autolabel.tracks.relink_sequence`),
+    else itself."""
+    robust = config.robust
+    return relink_sequence(sequence, config.targets.class_name, robust.relink_max_gap,
+                           robust.relink_min_iou, robust.merge_max_gap)
+
+
 def plan_targets(
     sequence: Sequence,
     config: AutolabelConfig,
@@ -171,7 +184,7 @@ def plan_targets(
     spread: bool = False,
 ) -> tuple[list[Target], list[tuple[int, str]]]:
     """This shard's targets (see :func:`select_targets`) and the groups skipped."""
-    ids = visible_ids_by_frame(sequence, config.targets)
+    ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
     targets, skipped = find_targets(ids, config.targets, sequence.name,
                                     min_track_frames=config.robust.min_track_frames,
                                     max_mask_gap=config.robust.max_mask_gap)
