@@ -151,7 +151,7 @@ def evaluate(truth, moving, out: Path, sequence_name: str, frames: list[int]) ->
 
 
 EASY_MIN_HEIGHT = 40.0
-"""KITTI Easy: 2D box (here the exact mask's) at least 40 px high (the GT has occlusion 0)."""
+"""KITTI Easy: 2D box (here the exact mask's) more than 40 px high (the GT has occlusion 0)."""
 
 
 def easy_breakdown(truth, moving, predictions, matched) -> dict:
@@ -167,7 +167,7 @@ def easy_breakdown(truth, moving, predictions, matched) -> dict:
     errors = []
     for frame, (gt, flags) in enumerate(zip(truth, moving)):
         for index, (label, is_moving) in enumerate(zip(gt, flags)):
-            if is_moving or label.box2d[3] - label.box2d[1] < EASY_MIN_HEIGHT:
+            if is_moving or label.box2d[3] - label.box2d[1] <= EASY_MIN_HEIGHT:
                 continue
             counts["easy_gt"] += 1
             if (frame, index) not in pair:

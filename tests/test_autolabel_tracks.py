@@ -156,3 +156,25 @@ def test_a_split_merge_gives_the_far_car_its_pixels_back_and_the_group_its_label
     targets, _ = find_targets(after, config, "tracks")
     assert [t.group_frames for t in targets] == [tuple(range(7))]
     assert all(t.instance_ids == (3, 4) for t in targets)
+
+
+def test_a_split_piece_is_joined_back_to_its_car():
+    rows = []
+    for f in range(6):
+        x1, x2 = 10 + 2 * f, 40 + 2 * f
+        if f == 3:  # cut at a column: the right part under a one-frame id
+            rows.append([(3, x1, 20, 25 + 2 * f, 45), (50, 26 + 2 * f, 20, x2, 45), (5, 80, 20, 110, 45)])
+        else:
+            rows.append([(3, x1, 20, x2, 45), (5, 80, 20, 110, 45)])
+    sequence = sequence_of(rows)
+    joined = relink_sequence(sequence, CAR, max_gap=0, min_iou=0.3, split_max_gap=2)
+    car = joined.instances(3, CAR)
+    assert 50 not in car and car[3].box2d == (16.0, 20.0, 46.0, 45.0)
+    assert relink_sequence(sequence, CAR, max_gap=0, min_iou=0.3) is sequence  # off
+
+
+def test_a_one_frame_blob_beside_a_car_is_not_joined_to_it():
+    rows = [[(3, 10 + 2 * f, 20, 40 + 2 * f, 45)] + ([(50, 60, 20, 75, 45)] if f == 3 else [])
+            for f in range(6)]
+    sequence = sequence_of(rows)
+    assert relink_sequence(sequence, CAR, max_gap=0, min_iou=0.3, split_max_gap=2) is sequence

@@ -310,6 +310,10 @@ class RobustConfig:
     """Merged neighbours split before planning (:func:`vsrd.autolabel.tracks.merge_repairs`): a
     car missing in a frame, with masks within this many frames before and after, whose
     interpolated box lies inside a grown mask of another id, gets its pixels back; 0 = off."""
+    split_max_gap: int = 0
+    """Split pieces joined back before planning (:func:`vsrd.autolabel.tracks.split_repairs`):
+    an id of at most 2 frames joins the car whose box, interpolated from its masks within this
+    many frames, it completes; 0 = off."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)

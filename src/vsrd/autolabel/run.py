@@ -169,11 +169,12 @@ def select_targets(
 
 def relinked(sequence: Sequence, config: AutolabelConfig) -> Sequence:
     """``sequence`` read with its id switches relinked (``config.robust.relink_max_gap``) and
-    merged neighbours split (``merge_max_gap``) (:func:`vsrd.autolabel.tracks.relink_sequence`),
+    split pieces joined (``split_max_gap``) and merged neighbours split (``merge_max_gap``)
+    (:func:`vsrd.autolabel.tracks.relink_sequence`),
     else itself."""
     robust = config.robust
     return relink_sequence(sequence, config.targets.class_name, robust.relink_max_gap,
-                           robust.relink_min_iou, robust.merge_max_gap)
+                           robust.relink_min_iou, robust.merge_max_gap, robust.split_max_gap)
 
 
 def plan_targets(

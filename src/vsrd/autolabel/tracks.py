@@ -25,6 +25,11 @@ The repair gives ``B`` back the pixels of ``A``'s mask inside ``B``'s interpolat
 outside ``A``'s (the near car hides the far one where they overlap). Off unless
 ``RobustConfig.merge_max_gap > 0``.
 
+A segmenter also cuts a car in two now and then: one half keeps the id, the other comes out
+under a new id in that frame only. :func:`split_repairs` joins such a piece (an id of at most
+two frames) back to the car whose box, joined with the piece's, matches that car's box
+interpolated from its neighbouring frames. Off unless ``RobustConfig.split_max_gap > 0``.
+
 Pixels; frames in the sequence's order.
 """
 
@@ -176,6 +181,50 @@ def merge_repairs(
     return {frame: tuple(items) for frame, items in repairs.items()}
 
 
+def split_repairs(
+    boxes_by_frame: dict[int, dict[int, Box]], max_gap: int, max_piece_frames: int = 2,
+    min_iou: float = 0.6,
+) -> dict[int, tuple[tuple[int, int], ...]]:
+    """Per frame, the split halves found: ``(piece, car)``: an id seen in at most
+    ``max_piece_frames`` frames (a piece, not a track) whose box joined to the box of a car
+    ``car`` at that frame matches ``car``'s box interpolated from its frames within ``max_gap``
+    (IoU >= ``min_iou``) better than ``car``'s own box there does; each piece joins one car.
+
+    >>> boxes = {0: {1: (0, 0, 19, 9)}, 1: {1: (0, 0, 9, 9), 9: (10, 0, 19, 9)},
+    ...          2: {1: (0, 0, 19, 9)}}
+    >>> split_repairs(boxes, max_gap=1)
+    {1: ((9, 1),)}
+    """
+    if max_gap <= 0:
+        return {}
+    order = list(boxes_by_frame)
+    tracks: dict[int, dict[int, Box]] = {}
+    for index, frame in enumerate(order):
+        for instance_id, box in boxes_by_frame[frame].items():
+            tracks.setdefault(instance_id, {})[index] = box
+    pieces = {i for i, track in tracks.items() if len(track) <= max_piece_frames}
+    repairs: dict[int, list] = {}
+    for index, frame in enumerate(order):
+        present = boxes_by_frame[frame]
+        for piece in sorted(pieces & set(present)):
+            best = None
+            for car, box in present.items():
+                if car in pieces:
+                    continue
+                own = _interpolated({i: b for i, b in tracks[car].items() if i != index},
+                                    index, max_gap)
+                if own is None:
+                    continue
+                joined = (min(box[0], present[piece][0]), min(box[1], present[piece][1]),
+                          max(box[2], present[piece][2]), max(box[3], present[piece][3]))
+                iou = box_iou(joined, own)
+                if iou >= min_iou and iou > box_iou(box, own) and (best is None or iou > best[0]):
+                    best = (iou, car)
+            if best is not None:
+                repairs.setdefault(frame, []).append((piece, best[1]))
+    return {frame: tuple(items) for frame, items in repairs.items()}
+
+
 def _inside(shape: tuple[int, int], box: Box) -> np.ndarray:
     """(H, W) bool: pixels whose centres lie in ``box`` (inclusive, rounded outward)."""
     inside = np.zeros(shape, dtype=bool)
@@ -195,6 +244,8 @@ class RenamedIds:
     renames: tuple[tuple[int, int], ...]
     repairs: tuple[tuple[str, tuple[tuple[int, int, Box, Box], ...]], ...] = ()
     """Per instance-map path, the merges to split (:func:`merge_repairs`), after renaming."""
+    joins: tuple[tuple[str, tuple[tuple[int, int], ...]], ...] = ()
+    """Per instance-map path, the split pieces to join back to their car (:func:`split_repairs`)."""
 
     def decode_frame(self, path: Path, image_size: tuple[int, int]) -> tuple[np.ndarray, dict[int, str]]:
         decode_frame = getattr(self.base, "decode_frame", None)
@@ -207,6 +258,10 @@ class RenamedIds:
             if new in classes and old not in classes:
                 ids[ids == new] = old
                 classes[old] = classes.pop(new)
+        for piece, car in dict(self.joins).get(str(path), ()):
+            if piece in classes and car in classes:
+                ids[ids == piece] = car
+                classes.pop(piece)
         for absorber, absorbed, lost, own in dict(self.repairs).get(str(path), ()):
             if absorbed in classes or absorber not in classes:
                 continue
@@ -220,31 +275,41 @@ class RenamedIds:
         raise TypeError("RenamedIds decodes whole frames (decode_frame)")
 
 
-_LINKS: dict[tuple, tuple[dict[int, int], dict]] = {}
-"""(links, merge repairs) by (sequence name, instance-map paths, class, options): computed once."""
+_LINKS: dict[tuple, tuple[dict[int, int], dict, dict]] = {}
+"""(links, split joins, merge repairs) by (sequence name, instance-map paths, decoder, class,
+options): computed once per sequence."""
 
 
 def relink_sequence(
-    sequence: Sequence, class_name: str, max_gap: int, min_iou: float, merge_max_gap: int = 0
+    sequence: Sequence, class_name: str, max_gap: int, min_iou: float, merge_max_gap: int = 0,
+    split_max_gap: int = 0,
 ) -> Sequence:
     """``sequence`` with the id switches of ``class_name`` relinked (:func:`relinked_ids`, on
-    the raw masks' boxes) and then, with ``merge_max_gap``, merged neighbours split
+    the raw masks' boxes), then, with ``split_max_gap``, split pieces joined back to their car
+    (:func:`split_repairs`) and, with ``merge_max_gap``, merged neighbours split
     (:func:`merge_repairs`), each logged at WARNING; ``sequence`` itself when both are off or
     find nothing. Computed once per sequence (cached on its frames' instance-map paths)."""
-    if (max_gap <= 0 and merge_max_gap <= 0) or isinstance(sequence.decode_instances, RenamedIds):
+    if (max(max_gap, merge_max_gap, split_max_gap) <= 0
+            or isinstance(sequence.decode_instances, RenamedIds)):
         return sequence
     key = (sequence.name, tuple(str(frame.instance_path) for frame in sequence.frames),
-           class_name, max_gap, min_iou, merge_max_gap)
+           sequence.decode_instances, class_name, max_gap, min_iou, merge_max_gap, split_max_gap)
     if key not in _LINKS:
         boxes = {frame: {i: inst.box2d for i, inst in sequence.instances(frame, class_name).items()}
                  for frame in sequence.frame_indices}
         links = relinked_ids(boxes, max_gap, min_iou)
         renamed = {frame: {links.get(i, i): box for i, box in row.items()}
                    for frame, row in boxes.items()}
+        joins = split_repairs(renamed, split_max_gap)
+        for frame, items in joins.items():
+            row = renamed[frame]
+            for piece, car in items:
+                a, b = row.pop(piece), row[car]
+                row[car] = (min(a[0], b[0]), min(a[1], b[1]), max(a[2], b[2]), max(a[3], b[3]))
         repairs = merge_repairs(renamed, merge_max_gap)
-        _LINKS[key] = (links, repairs)
-    links, repairs = _LINKS[key]
-    if not links and not repairs:
+        _LINKS[key] = (links, joins, repairs)
+    links, joins, repairs = _LINKS[key]
+    if not links and not repairs and not joins:
         return sequence
     for new, old in links.items():
         log.warning("%s: instance %d starts where instance %d ended (an id switch): read as %d "
@@ -253,7 +318,12 @@ def relink_sequence(
         log.warning("%s: frame %d: %s (merged neighbours split, merge_max_gap=%d)", sequence.name,
                     frame, ", ".join(f"instance {b} taken back from {a}" for a, b, _, _ in items),
                     merge_max_gap)
+    for frame, items in joins.items():
+        log.warning("%s: frame %d: %s (split_max_gap=%d)", sequence.name, frame,
+                    ", ".join(f"piece {p} joined back to instance {c}" for p, c in items),
+                    split_max_gap)
     paths = {frame.index: str(frame.instance_path) for frame in sequence.frames}
     return dataclasses.replace(sequence, decode_instances=RenamedIds(
         sequence.decode_instances, tuple(links.items()),
-        tuple((paths[frame], items) for frame, items in repairs.items())))
+        tuple((paths[frame], items) for frame, items in repairs.items()),
+        tuple((paths[frame], items) for frame, items in joins.items())))
