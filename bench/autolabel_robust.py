@@ -39,6 +39,7 @@ from vsrd.autolabel.run import (
     label_path,
     label_target,
     plan_targets,
+    relinked,
     select_targets,
     target_record_path,
 )
@@ -111,7 +112,10 @@ CONFIGS = {
     "old-static": lambda: fast_with()().with_motion(False),
     "new-static+relink": lambda: static_robust_with(relink_max_gap=3),
     "new-static+merge": lambda: static_robust_with(merge_max_gap=2),
-    "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2),
+    "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
+    "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
+    "old-static+repair": lambda: dataclasses.replace(fast_with(
+        relink_max_gap=3, merge_max_gap=2, split_max_gap=2)(), motion=None),
 }
 """old = the ``fast`` preset with every robust piece off (``fast`` before this bench's decision);
 new = the ``robust`` preset (``fast`` + every robust piece);
@@ -252,6 +256,8 @@ def run_config(
     if label:
         targets, skipped = plan_targets(sequence, config, shard=shard, max_targets=count, spread=True)
     else:
+        if relinked(sequence, config) is not sequence:  # the ids its plan reads (repaired tracks)
+            ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
         planned, skipped = find_targets(ids, config.targets, sequence.name,
                                         min_track_frames=config.robust.min_track_frames,
                                         max_mask_gap=config.robust.max_mask_gap)
@@ -337,8 +343,11 @@ def main() -> None:
             if not frames:
                 print(f"{data} {name}: no target finished yet", flush=True)
                 continue
-            robust = CONFIGS[name]().robust
-            planned, _ = find_targets(all_ids, fast_preset().targets, sequence.name,
+            config = CONFIGS[name]()
+            robust = config.robust
+            ids_read = all_ids if relinked(sequence, config) is sequence else visible_ids_by_frame(
+                relinked(sequence, config), fast_preset().targets)  # the ids its plan reads
+            planned, _ = find_targets(ids_read, fast_preset().targets, sequence.name,
                                       min_track_frames=robust.min_track_frames,
                                       max_mask_gap=robust.max_mask_gap)
             truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)

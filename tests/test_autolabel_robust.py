@@ -196,3 +196,5 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
         "fast takes only the pieces the per-piece bench kept (docs/decisions.md)")
     assert robust.robust.ground_clearance > 0 and robust.robust.min_track_frames == 3
     assert robust.robust.confidence == "view-consistency" and robust.robust.max_mask_gap == 2
+    assert robust.robust.relink_max_gap == 3 and robust.robust.split_max_gap == 2
+    assert robust.robust.merge_max_gap == 0, "merge splitting measured no gain (bench)"

@@ -178,3 +178,32 @@ def test_a_one_frame_blob_beside_a_car_is_not_joined_to_it():
             for f in range(6)]
     sequence = sequence_of(rows)
     assert relink_sequence(sequence, CAR, max_gap=0, min_iou=0.3, split_max_gap=2) is sequence
+
+
+def test_with_the_robust_preset_no_group_is_lost_to_a_spurious_id_a_split_or_a_switch():
+    import dataclasses
+
+    from vsrd.autolabel.config import robust_preset
+    from vsrd.autolabel.run import plan_targets
+
+    rows = []
+    for f in range(8):
+        car_id = 3 if f < 5 else 9  # an id switch at frame 5
+        x1, x2 = 10 + 2 * f, 40 + 2 * f
+        row = [(car_id, x1, 20, x2, 45), (5, 80, 20, 110, 45)]
+        if f == 2:  # a split: the right part of the car under a one-frame id
+            row = [(3, x1, 20, 25 + 2 * f, 45), (60, 26 + 2 * f, 20, x2, 45), (5, 80, 20, 110, 45)]
+        if f == 6:  # a one-frame false blob
+            row.append((70, 60, 50, 70, 58))
+        rows.append(row)
+    sequence = sequence_of(rows)
+    config = robust_preset()
+    config = dataclasses.replace(config, targets=dataclasses.replace(
+        config.targets, min_mask_area=1, min_box_side=1, num_sources=2, covisibility=0.5))
+    targets, skipped = plan_targets(sequence, config)
+    assert not skipped
+    assert [t.group_frames for t in targets] == [tuple(range(8))]
+    assert targets[0].instance_ids == (3, 5)
+    released = dataclasses.replace(config, robust=dataclasses.replace(
+        config.robust, relink_max_gap=0, split_max_gap=0, min_track_frames=1))
+    assert len(plan_targets(sequence, released)[0]) > 1  # the released rule splits the group

@@ -411,13 +411,17 @@ def robust_preset() -> AutolabelConfig:
     (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
     unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
     than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled,
-    view-consistency confidence (the one piece ``fast`` has too). Not the default: in the
-    per-piece bench only the confidence gained on noisy data without a loss on exact data."""
+    view-consistency confidence (the one piece ``fast`` has too), and the track repair before
+    planning: id switches relinked across up to 3 frames, one- or two-frame split pieces
+    joined back to their car (:mod:`vsrd.autolabel.tracks`; segmenter + pose noise, static
+    Easy BEV@0.5 46.6 -> 61.1 on 12 targets; merged-neighbour splitting measured no gain and
+    stays off). Not the default: in the per-piece bench only the confidence gained on noisy
+    data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
-        max_mask_gap=2, confidence="view-consistency",
+        max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
     ))
 
 
