@@ -108,10 +108,10 @@ CONFIGS = {
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
     "+groups": fast_with(min_track_frames=3, max_mask_gap=2),
     "+confidence": fast_with(confidence="view-consistency"),
-    "new-static": lambda: robust_preset().with_motion(False),
     "old-static": lambda: fast_with()().with_motion(False),
-    "new-static+relink": lambda: static_robust_with(relink_max_gap=3),
-    "new-static+merge": lambda: static_robust_with(merge_max_gap=2),
+    "new-static": lambda: static_robust_with(relink_max_gap=0, split_max_gap=0),
+    "new-static+relink": lambda: static_robust_with(relink_max_gap=3, split_max_gap=0),
+    "new-static+merge": lambda: static_robust_with(relink_max_gap=0, split_max_gap=0, merge_max_gap=2),
     "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
     "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
     "old-static+repair": lambda: dataclasses.replace(fast_with(
@@ -120,8 +120,11 @@ CONFIGS = {
 """old = the ``fast`` preset with every robust piece off (``fast`` before this bench's decision);
 new = the ``robust`` preset (``fast`` + every robust piece);
 ``+piece`` = ``fast`` with one piece of ``robust`` on (the per-piece ablation);
-``*-static``: the same with the motion model off (a static world: cheaper, for the component
-ablation of the static cars' AP)."""
+``*-static``: the same with the motion model off (a static world: 4x cheaper here, for the
+component ablation of the static cars' AP); ``new-static`` = the ``robust`` preset of the
+2026-12-15 round (no track repair), ``new-static+ids`` = today's ``robust`` preset (id switches
+relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all three) the
+:mod:`vsrd.autolabel.tracks` pieces measured one by one."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
