@@ -414,7 +414,7 @@ def robust_preset() -> AutolabelConfig:
     view-consistency confidence (the one piece ``fast`` has too), and the track repair before
     planning: id switches relinked across up to 3 frames, one- or two-frame split pieces
     joined back to their car (:mod:`vsrd.autolabel.tracks`; segmenter + pose noise, static
-    Easy BEV@0.5 46.6 -> 61.1 on 12 targets; merged-neighbour splitting measured no gain and
+    Easy BEV@0.5 50.3 -> 63.9 on 18 targets; merged-neighbour splitting measured no gain and
     stays off). Not the default: in the per-piece bench only the confidence gained on noisy
     data without a loss on exact data."""
     fast = fast_preset()
