@@ -307,6 +307,20 @@ class RobustConfig:
     """An id missing in at most this many consecutive frames between frames where it has a mask
     counts as present for the group keys and co-visibility
     (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
+    relink_max_gap: int = 0
+    """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
+    starts within this many frames after another's ended, boxes overlapping by at least
+    ``relink_min_iou``, is read as that id; 0 = off (released code: every id its own car)."""
+    relink_min_iou: float = 0.3
+    """...the IoU of the old track's last and the new track's first mask box."""
+    merge_max_gap: int = 0
+    """Merged neighbours split before planning (:func:`vsrd.autolabel.tracks.merge_repairs`): a
+    car missing in a frame, with masks within this many frames before and after, whose
+    interpolated box lies inside a grown mask of another id, gets its pixels back; 0 = off."""
+    split_max_gap: int = 0
+    """Split pieces joined back before planning (:func:`vsrd.autolabel.tracks.split_repairs`):
+    an id of at most 2 frames joins the car whose box, interpolated from its masks within this
+    many frames, it completes; 0 = off."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)
@@ -411,13 +425,17 @@ def robust_preset() -> AutolabelConfig:
     (bench/autolabel_robust.md): Cauchy-weighted views (projection and silhouette), missed masks
     unknown, 0.25 m ground clearance with wheel contacts, under-body fill, ids seen in fewer
     than 3 frames dropped from the group keys, mask gaps of up to 2 frames filled,
-    view-consistency confidence (the one piece ``fast`` has too). Not the default: in the
-    per-piece bench only the confidence gained on noisy data without a loss on exact data."""
+    view-consistency confidence (the one piece ``fast`` has too), and the track repair before
+    planning: id switches relinked across up to 3 frames, one- or two-frame split pieces
+    joined back to their car (:mod:`vsrd.autolabel.tracks`; segmenter + pose noise, static
+    Easy BEV@0.5 50.3 -> 63.9 on 18 targets; merged-neighbour splitting measured no gain and
+    stays off). Not the default: in the per-piece bench only the confidence gained on noisy
+    data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
-        max_mask_gap=2, confidence="view-consistency",
+        max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
     ))
 
 
