@@ -99,6 +99,8 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--unfiltered", action="store_true", help="train on every labelled car (the old rule)")
     parser.add_argument("--centre-in-image", action="store_true",
                         help="cars whose 3D centre projects outside the image are not targets (default: they are, clamped)")
+    parser.add_argument("--ignore-unlabelled-masks", action="store_true",
+                        help="instance masks no label matches are ignore regions (TargetConfig.ignore_unlabelled_masks)")
     parser.add_argument("--weight-normalisation", choices=["positives", "weights"], default=None,
                         help="divisor of the confidence-weighted regression loss (default: the paper's M)")
     parser.add_argument("--tag", default="", help="suffix of the run folders (variants of a row)")
@@ -182,6 +184,8 @@ def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
     targets = TargetConfig.unfiltered() if args.unfiltered else TargetConfig()
     if args.centre_in_image:
         targets = dataclasses.replace(targets, centre_in_image=True)
+    if args.ignore_unlabelled_masks:
+        targets = dataclasses.replace(targets, ignore_unlabelled_masks=True)
     loss = chosen.detector.loss
     if args.weight_normalisation is not None:
         loss = dataclasses.replace(loss, weight_normalisation=args.weight_normalisation)

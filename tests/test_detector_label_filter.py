@@ -1,10 +1,11 @@
 """The label filter: which cars become targets, which become ignore regions, and what the
 heatmap loss does with them."""
 
+import numpy as np
 import torch
 
 from vsrd.detector.config import LossConfig, ModelConfig, TargetConfig
-from vsrd.detector.label_filter import ignore_map, select_targets, visible_fraction
+from vsrd.detector.label_filter import ignore_map, select_targets, unlabelled_mask_boxes, visible_fraction
 from vsrd.detector.loss import focal_heatmap_loss
 from vsrd.detector.targets import encode_targets
 from vsrd.geometry import box_corners, projected_box_2d
@@ -83,3 +84,27 @@ def test_heatmap_loss_adds_nothing_for_confident_predictions_inside_ignore_regio
     ignore[0, 0, 5:7, 5:7] = 1.0
     assert float(focal_heatmap_loss(logits, heatmap, LossConfig())) > float(clean) + 1.0
     assert abs(float(focal_heatmap_loss(logits, heatmap, LossConfig(), ignore)) - float(clean)) < 1e-6
+
+
+def test_unlabelled_mask_boxes_are_the_masks_no_label_overlaps_enough():
+    masks = np.array([[10.0, 10.0, 50.0, 40.0], [100.0, 20.0, 110.0, 28.0], [60.0, 10.0, 90.0, 40.0]])
+    labels = np.array([[12.0, 8.0, 52.0, 42.0],   # the first mask's car (IoU ~0.85)
+                       [58.0, 0.0, 130.0, 60.0]])  # a big box around the third (IoU ~0.21)
+    assert np.allclose(unlabelled_mask_boxes(masks, labels, 0.3), masks[1:])
+    assert np.allclose(unlabelled_mask_boxes(masks, labels, 0.2), masks[1:2])
+    assert np.allclose(unlabelled_mask_boxes(masks, np.zeros((0, 4)), 0.3), masks)  # no labels
+    assert unlabelled_mask_boxes(np.zeros((0, 4)), labels, 0.3).shape == (0, 4)
+
+
+def test_extra_ignore_boxes_join_the_ignore_map_but_never_cover_a_target_peak():
+    centre, size, yaw, box2d = cars()
+    config = TargetConfig(ignore_regions=False)
+    plain = encode_targets(centre, size, yaw, box2d, torch.ones(4), INTRINSICS, INPUT_SIZE, MODEL, config)
+    assert float(plain["ignore"].sum()) == 0.0
+    extra = torch.tensor([[150.0, 20.0, 170.0, 40.0], [0.0, 0.0, 191.0, 63.0]])  # the second: the whole image
+    targets = encode_targets(centre, size, yaw, box2d, torch.ones(4), INTRINSICS, INPUT_SIZE, MODEL, config,
+                             ignore_boxes=extra)
+    ignore, heatmap = targets["ignore"][0], targets["heatmap"][0]
+    assert bool((ignore[heatmap < 0.5] == 1).all())
+    assert float(ignore[heatmap > 0.5].sum()) == 0.0
+    assert torch.equal(targets["heatmap"], plain["heatmap"]) and torch.equal(targets["mask"], plain["mask"])

@@ -138,6 +138,27 @@ def test_dataset_items_have_consistent_shapes(toy):
     assert dataset.transform(0) in draws  # and the same draw for the same epoch
 
 
+def test_unlabelled_masks_become_ignore_regions_only_with_the_option(toy):
+    root, labels = toy
+    sequence = open_sequence(root, "toy0")
+    frames = find_labelled_frames([sequence], labels)
+    path = frames[0].label_path
+    objects = read_kitti_labels(path)
+    on = dataclasses.replace(TINY.targets, ignore_unlabelled_masks=True)
+
+    def ignore(config):
+        return DetectionDataset([sequence], frames, TINY.input, TINY.model, config, None)[0]["ignore"][0]
+
+    assert torch.equal(ignore(on), ignore(TINY.targets))  # every mask has its label: nothing changes
+    largest = max(range(len(objects)), key=lambda k: objects[k].box2d[3] - objects[k].box2d[1])
+    write_kitti_labels(path, [obj for k, obj in enumerate(objects) if k != largest])  # its label is lost
+    dataset = DetectionDataset([sequence], frames, TINY.input, TINY.model, on, None)
+    x1, y1, x2, y2 = dataset.transform(0).boxes2d(np.array([objects[largest].box2d]))[0]
+    cell = int((y1 + y2) / 2 // 4), int((x1 + x2) / 2 // 4)  # its centre's stride-4 cell
+    assert float(ignore(TINY.targets)[cell]) == 0.0  # a negative without the option
+    assert float(ignore(on)[cell]) == 1.0  # ignored with it
+
+
 def test_learning_rate_warms_up_then_decays_to_the_final_fraction():
     config = TrainConfig(steps=100, warmup_steps=10, final_lr_fraction=0.01)
     assert learning_rate_factor(0, config) == pytest.approx(0.1)

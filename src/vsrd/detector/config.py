@@ -113,6 +113,14 @@ class TargetConfig:
     ignore_regions: bool = True
     """Heatmap cells inside the 2D box of a labelled car that is not a target are neither
     positives nor negatives (KITTI's DontCare); off: they are negatives."""
+    ignore_unlabelled_masks: bool = False
+    """On: the 2D box of every instance mask of a training frame (the labelled class) that no
+    label matches (2D IoU < ``unlabelled_mask_iou`` with every label's box) is ignored too: a
+    car the pseudo labels left out (small, far, seen in too few frames) is neither a positive
+    nor a negative instead of background. Masks are read at training time only; a label set
+    with a line for every mask (ground truth) is unchanged by it."""
+    unlabelled_mask_iou: float = 0.3
+    """2D IoU at which a label's box accounts for an instance mask's tight box."""
 
     @classmethod
     def unfiltered(cls) -> TargetConfig:

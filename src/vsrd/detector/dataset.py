@@ -20,6 +20,7 @@ from vsrd.data.kitti_labels import read_kitti_labels
 from vsrd.data.sequence import Sequence
 from vsrd.detector.augment import ImageTransform, padded_size, random_transform
 from vsrd.detector.config import AugmentConfig, InputConfig, ModelConfig, TargetConfig, resolve_input
+from vsrd.detector.label_filter import unlabelled_mask_boxes
 from vsrd.detector.targets import encode_targets
 
 log = logging.getLogger(__name__)
@@ -150,6 +151,7 @@ class DetectionDataset(Dataset):
         self.epoch = 0
         self.input_size = padded_size(sequences[0].image_size, input_config.image_scale)
         self.cache: dict[int, np.ndarray] | None = {} if cache_images else None
+        self.unlabelled: dict[int, np.ndarray] = {}
 
     def image(self, index: int) -> np.ndarray:
         """The decoded (H, W, 3) uint8 RGB image of an item (from the cache when enabled)."""
@@ -160,6 +162,19 @@ class DetectionDataset(Dataset):
         if self.cache is not None:
             self.cache[index] = image
         return image
+
+    def unlabelled_masks(self, index: int, labels: FrameLabels) -> np.ndarray:
+        """(K, 4) tight boxes (original pixels) of the item's instance masks of the labelled
+        class that no label matches (:func:`~vsrd.detector.label_filter.unlabelled_mask_boxes`);
+        computed once per item."""
+        if index not in self.unlabelled:
+            item = self.frames[index]
+            instances = self.sequences[item.sequence].instances(item.frame, CAR)
+            boxes = np.array([instance.box2d for instance in instances.values()], dtype=np.float64)
+            self.unlabelled[index] = unlabelled_mask_boxes(
+                boxes.reshape(-1, 4), labels.box2d, self.target_config.unlabelled_mask_iou
+            )
+        return self.unlabelled[index]
 
     def set_epoch(self, epoch: int) -> None:
         """Change the augmentation draw (call before each pass; workers copy it)."""
@@ -186,6 +201,11 @@ class DetectionDataset(Dataset):
         intrinsics = transform.intrinsics(sequence.intrinsics)
         centre, yaw = transform.boxes3d(labels.centre, labels.yaw)
         box2d = transform.boxes2d(labels.box2d)
+        ignore_boxes = None
+        if self.target_config.ignore_unlabelled_masks:
+            moved = transform.boxes2d(self.unlabelled_masks(index, labels))
+            inside = (moved[:, 2] > moved[:, 0]) & (moved[:, 3] > moved[:, 1])  # not cropped away
+            ignore_boxes = torch.from_numpy(moved[inside]).float()
         targets = encode_targets(
             torch.from_numpy(centre).float(),
             torch.from_numpy(labels.size).float(),
@@ -196,6 +216,7 @@ class DetectionDataset(Dataset):
             self.input_size,
             self.model_config,
             self.target_config,
+            ignore_boxes=ignore_boxes,
         )
         return {
             "image": normalise_image(image, self.input_config),

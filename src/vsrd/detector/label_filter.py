@@ -14,19 +14,24 @@ source, so pseudo labels and ground truth are trained on comparable targets:
   (``centre_in_image``), and its 2D box covers at least ``min_visible_fraction`` of its projected
   3D box (clipped to the image; the rest is occluded);
 - every other car with a box on the image is *ignored* (``ignore_regions``): heatmap cells inside
-  its 2D box are neither positives nor negatives, as KITTI's DontCare regions are.
+  its 2D box are neither positives nor negatives, as KITTI's DontCare regions are;
+- optionally (``ignore_unlabelled_masks``), so is every instance mask of the frame that no label
+  accounts for (:func:`unlabelled_mask_boxes`): pseudo labels leave out cars that auto-labeling
+  could not fit, and those would otherwise be background.
 
 All quantities in the network input's pixels and the camera frame (metres).
 """
 
 from __future__ import annotations
 
+import numpy as np
 import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
 from vsrd.detector.config import OUTPUT_STRIDE, TargetConfig
 from vsrd.geometry import box_corners, project_points, projected_box_2d
+from vsrd.iou import iou_2d
 
 
 def box_area(boxes: Float[Tensor, "N 4"]) -> Float[Tensor, "N"]:
@@ -100,3 +105,24 @@ def ignore_map(
         if right >= left and bottom >= top:
             ignore[top : bottom + 1, left : right + 1] = 1.0
     return ignore
+
+
+def unlabelled_mask_boxes(
+    mask_boxes: Float[np.ndarray, "M 4"], label_boxes: Float[np.ndarray, "N 4"], min_iou: float
+) -> Float[np.ndarray, "K 4"]:
+    """The mask boxes that no label box matches: 2D IoU < ``min_iou`` with every label box.
+
+    Args:
+        mask_boxes: (M, 4) tight boxes ``(x1, y1, x2, y2)`` of a frame's instance masks, pixels.
+        label_boxes: (N, 4) the 2D boxes of the frame's labels, same pixels.
+        min_iou: IoU at which a label accounts for a mask.
+
+    Returns:
+        (K, 4) the unmatched mask boxes, in input order.
+    """
+    mask_boxes = np.asarray(mask_boxes, dtype=np.float64).reshape(-1, 4)
+    label_boxes = np.asarray(label_boxes, dtype=np.float64).reshape(-1, 4)
+    if mask_boxes.shape[0] == 0 or label_boxes.shape[0] == 0:
+        return mask_boxes
+    overlap = iou_2d(mask_boxes[:, None, :], label_boxes[None, :, :])
+    return mask_boxes[~(overlap >= min_iou).any(axis=1)]

@@ -236,11 +236,13 @@ def encode_targets(
     input_size: tuple[int, int],
     model: ModelConfig,
     config: TargetConfig,
+    ignore_boxes: Float[Tensor, "M 4"] | None = None,
 ) -> dict[str, Tensor]:
     """Targets of one image (all objects after augmentation, camera frame, input pixels).
 
     Targets are chosen by :func:`~vsrd.detector.label_filter.select_targets` (the rest are
     left out or become ignore regions); at most ``config.max_objects`` are kept, nearest first.
+    ``ignore_boxes`` (input pixels, e.g. unlabelled instance masks) are ignore regions as well.
     A projected centre outside the image (allowed with ``centre_in_image`` off) is clamped to
     the border cell and the offset carries the rest.
 
@@ -262,13 +264,16 @@ def encode_targets(
 
     sides = torch.stack([box2d[:, 2] - box2d[:, 0], box2d[:, 3] - box2d[:, 1]], dim=-1)
     usable, ignored = select_targets(centre, size, yaw, box2d, intrinsics, input_size, config)
+    ignored_boxes = box2d[ignored]
+    if ignore_boxes is not None:
+        ignored_boxes = torch.cat([ignored_boxes, ignore_boxes.to(dtype).reshape(-1, 4)])
     order = torch.argsort(centre[:, 2])
     order = order[usable[order]][:capacity]
     count = int(order.numel())
 
     targets = {
         "heatmap": torch.zeros(1, cells_h, cells_w, dtype=dtype),
-        "ignore": ignore_map(box2d[ignored], (cells_h, cells_w))[None],
+        "ignore": ignore_map(ignored_boxes, (cells_h, cells_w))[None],
         "mask": torch.zeros(capacity, dtype=torch.bool),
         "indices": torch.zeros(capacity, dtype=torch.long),
         "cell": torch.zeros(capacity, 2, dtype=dtype),
