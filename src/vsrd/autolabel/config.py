@@ -374,8 +374,9 @@ class AutolabelConfig:
 
 PAPER_RAY_CHUNK = 125
 """``paper``'s ``render.ray_chunk``: its 1000 rays in 8 chunks. The same losses as one pass (within
-1e-7 relative over 6 steps), a residual step 1.27x faster on a CPU and its peak memory 6.1 ->
-1.7 GB at 8 cars (bench/autolabel_speed.md, "Ray chunks")."""
+4e-6 relative over 20 steps) at 3.5x less peak memory (6.1 -> 1.7 GB at 8 cars); on a CPU a
+residual step is 1.07x faster with one thread on a quiet machine (1.27x under load), the same
+with two (bench/autolabel_speed.md, "Ray chunks")."""
 
 
 def paper_preset() -> AutolabelConfig:
