@@ -81,6 +81,7 @@ ROWS = {
         _with_motion(grounded_static_start=1.1)),
     "motion-wheel-contact-grounded-start-float-0.1": lambda: _wheel_contact(
         _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1)),
+    "motion-static-when-cut": lambda: _with_motion(static_when_cut=True),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model; the others change one design choice of it."""

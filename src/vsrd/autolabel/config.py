@@ -465,6 +465,9 @@ class MotionConfig:
     """Bound of the yaw rate (rad/s): ``omega = max_yaw_rate tanh(raw)``."""
     min_speed: float = 1.0
     """A box is moving only if its fitted speed exceeds this (m/s)."""
+    static_when_cut: bool = False
+    """A box whose mask in the target view is cut by the image border stays static (its cut 2D
+    boxes change as the camera moves past, which a moving hypothesis can mimic)."""
     loss_ratio: float = 0.6
     """...and its moving hypothesis's projection loss is below this fraction of the static one's..."""
     min_loss_gain: float = 1.5

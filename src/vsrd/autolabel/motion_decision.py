@@ -238,11 +238,14 @@ def choose_motion(
     moving: tuple[Tensor, Tensor, Tensor, Tensor, Tensor],
     moving_loss: Float[Tensor, " N"],
     config: MotionConfig,
+    eligible: Bool[Tensor, " N"] | None = None,
 ) -> MotionStart:
     """Per box, the static ``(centre, size, yaw)`` or the moving ``(centre, size, yaw, speed,
-    yaw_rate)`` hypothesis by :func:`select_moving`."""
+    yaw_rate)`` hypothesis by :func:`select_moving`; boxes not ``eligible`` stay static."""
     centre_m, size_m, yaw_m, speed, yaw_rate = moving
     flags = select_moving(static_loss, moving_loss, speed, config)
+    if eligible is not None:
+        flags = flags & eligible
     pick = lambda m, s: torch.where(flags.reshape(-1, *[1] * (m.dim() - 1)), m, s)  # noqa: E731
     zero = torch.zeros_like(speed)
     return MotionStart(
@@ -320,9 +323,26 @@ def decide_motion(
                 grounded.reshape(-1, *[1] * (g.dim() - 1)), g, s.to(g.dtype))
             static = tuple(pick(g, s) for g, s in zip(fits[1][:3], static))
         static_loss = torch.minimum(static_loss, held_loss)
-    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion)
+    eligible = (~cut_by_image_border(views.mask_boxes[0], views.image_size)
+                if motion.static_when_cut else None)
+    chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion, eligible)
     chosen.grounded = grounded & ~chosen.moving
     return chosen
+
+
+def cut_by_image_border(
+    mask_boxes: Float[Tensor, "N 4"], image_size: tuple[int, int], margin: float = 1.0
+) -> Bool[Tensor, " N"]:
+    """Whether each mask box ``(x1, y1, x2, y2)`` (pixels) reaches within ``margin`` pixels of an
+    image border (``image_size`` = (width, height)): the car is cut off there.
+
+    Example:
+        >>> cut_by_image_border(torch.tensor([[0.0, 50, 80, 90], [100, 50, 180, 90]]), (200, 100)).tolist()
+        [True, False]
+    """
+    width, height = image_size
+    return ((mask_boxes[:, 0] <= margin) | (mask_boxes[:, 1] <= margin)
+            | (mask_boxes[:, 2] >= width - 1 - margin) | (mask_boxes[:, 3] >= height - 1 - margin))
 
 
 def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tensor, " N"]:
