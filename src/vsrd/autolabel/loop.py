@@ -187,6 +187,24 @@ def project_for_masks(
                               views.intrinsics, views.image_size, near, config.robust)
 
 
+def silhouette_targets(
+    projected: Float[Tensor, "V N 4"],
+    views: TargetViews,
+    instance_of_box: Int[Tensor, " N"],
+    batch: RayBatch,
+    config: AutolabelConfig,
+) -> tuple[Float[Tensor, "R N"], Float[Tensor, "R N"] | None]:
+    """The matched instances' soft target masks at the batch's rays, and the rays' weights of
+    ``config.robust`` (:func:`~vsrd.autolabel.robust.silhouette_ray_weights`; None: unweighted)."""
+    losses = config.losses
+    weights = silhouette_ray_weights(
+        projected.detach(), views.mask_boxes[:, instance_of_box],
+        views.mask_visible[:, instance_of_box], batch.views, views.image_size, config.robust,
+        huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
+    )
+    return batch.targets[:, instance_of_box], weights
+
+
 def loss_terms(
     projected: Float[Tensor, "V N 4"],
     views: TargetViews,
@@ -216,11 +234,7 @@ def loss_terms(
         "eikonal": zero,
     }
     if rendered is not None:
-        targets = batch.targets[:, instance_of_box]
-        weights = silhouette_ray_weights(
-            projected.detach(), mask_boxes, mask_visible, batch.views, views.image_size, robust,
-            huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
-        )
+        targets, weights = silhouette_targets(projected, views, instance_of_box, batch, config)
         terms["silhouette"] = (silhouette_loss(rendered.labels, targets) if weights is None
                                else weighted_silhouette_loss(rendered.labels, targets, weights))
         if schedule.residual_on:
@@ -264,14 +278,9 @@ def backward_rendered_in_chunks(
     all rays for the eikonal mean. Returns the terms' values (detached; those of
     :func:`loss_terms` on all rays up to round-off).
     """
-    robust, losses = config.robust, config.losses
+    losses = config.losses
     distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
-    targets = batch.targets[:, instance_of_box]
-    weights = silhouette_ray_weights(
-        projected.detach(), views.mask_boxes[:, instance_of_box],
-        views.mask_visible[:, instance_of_box], batch.views, views.image_size, robust,
-        huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
-    )
+    targets, weights = silhouette_targets(projected, views, instance_of_box, batch, config)
     if weights is None:
         weights = torch.ones_like(targets)
     total_weight = weights.sum().clamp(min=1e-9)

@@ -12,7 +12,6 @@ Never reads ground truth. Frame: the target's gravity-aligned frame; metres, sec
 
 from __future__ import annotations
 
-import dataclasses
 import functools
 from dataclasses import dataclass
 
@@ -143,8 +142,12 @@ def fit_ground_hypotheses(
     project=project_boxes_per_view,
 ) -> list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]]:
     """:func:`fit_moving_hypothesis` of several copies of the boxes in one batched Adam run:
-    copy ``g`` moves freely, or, where ``held[g]``, has its speed and yaw rate held at zero (a
-    parked car on the ground: :func:`grounded_static_loss`). The per-box losses are summed, so
+    copy ``g`` moves freely, or, where ``held[g]``, has its speed and yaw rate held at zero: a
+    parked car on the ground (``MotionConfig.grounded_static``). The moving hypothesis differs
+    from the initialiser's static fit in two ways, it moves and it rests on the ground plane;
+    against the held copy it gains only by moving, so a parked car whose free static fit is poor
+    (truncated, far, occluded) is not called moving for the ground plane's sake. The per-box
+    losses are summed, so
     every copy's fit is the one a run of its own gives; one run costs about what one copy costs.
 
     Returns:
@@ -343,25 +346,6 @@ def cut_by_image_border(
     width, height = image_size
     return ((mask_boxes[:, 0] <= margin) | (mask_boxes[:, 1] <= margin)
             | (mask_boxes[:, 2] >= width - 1 - margin) | (mask_boxes[:, 3] >= height - 1 - margin))
-
-
-def grounded_static_loss(single, geometry, dt, config, projection) -> Float[Tensor, " N"]:
-    """Per-box projection loss of the moving hypothesis's fit with its speed and yaw rate held at
-    zero: a parked car on the ground, fitted from the same start, with the same steps and yaws.
-
-    The moving hypothesis differs from the initialiser's static fit in two ways: it moves, and it
-    rests on the ground plane (from the single-view estimate). Against this hypothesis it gains
-    only by moving, so a parked car whose free static fit is poor (truncated, far, occluded) is
-    not called moving for the ground plane's sake (``MotionConfig.grounded_static``).
-    (:func:`decide_motion` fits it together with the moving hypothesis in one batched run,
-    :func:`fit_ground_hypotheses`; this is the same fit on its own.)
-    """
-    held = dataclasses.replace(config.motion, max_speed=0.0, max_yaw_rate=0.0)
-    *_, loss = fit_moving_hypothesis(
-        *single, *geometry, dt, config.boxes.location_range, config.boxes.half_size_range,
-        config=held, **projection,
-    )
-    return loss
 
 
 def motion_start(

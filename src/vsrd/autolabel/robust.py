@@ -32,7 +32,7 @@ from jaxtyping import Bool, Float
 from torch import Tensor
 
 from vsrd.autolabel.config import RobustConfig
-from vsrd.autolabel.losses import PROBABILITY_CLAMP, box_diou
+from vsrd.autolabel.losses import box_diou, silhouette_loss_part
 from vsrd.geometry import project_boxes
 
 
@@ -317,6 +317,4 @@ def weighted_silhouette_loss(
         >>> bool(torch.isclose(weighted_silhouette_loss(r, t, torch.ones(1, 2)), silhouette_loss(r, t)))
         True
     """
-    clamped = rendered.clamp(PROBABILITY_CLAMP, 1.0 - PROBABILITY_CLAMP)
-    terms = torch.nn.functional.binary_cross_entropy(clamped, targets, reduction="none")
-    return (terms * weights).sum() / weights.sum().clamp(min=1e-9)
+    return silhouette_loss_part(rendered, targets, weights, weights.sum().clamp(min=1e-9))

@@ -63,6 +63,19 @@ def box_iou(a: Box, b: Box) -> float:
     return float(w * h / (area(a) + area(b) - w * h))
 
 
+def _tracks_by_index(boxes_by_frame: dict[int, dict[int, Box]]) -> dict[int, dict[int, Box]]:
+    """Per id, its box at each frame *index* (position in ``boxes_by_frame``'s order).
+
+    >>> _tracks_by_index({5: {1: (0, 0, 9, 9)}, 7: {1: (1, 0, 10, 9), 2: (0, 0, 3, 3)}})
+    {1: {0: (0, 0, 9, 9), 1: (1, 0, 10, 9)}, 2: {1: (0, 0, 3, 3)}}
+    """
+    tracks: dict[int, dict[int, Box]] = {}
+    for index, boxes in enumerate(boxes_by_frame.values()):
+        for instance_id, box in boxes.items():
+            tracks.setdefault(instance_id, {})[index] = box
+    return tracks
+
+
 def relinked_ids(
     boxes_by_frame: dict[int, dict[int, Box]], max_gap: int, min_iou: float, min_frames: int = 2
 ) -> dict[int, int]:
@@ -152,11 +165,7 @@ def merge_repairs(
     """
     if max_gap <= 0:
         return {}
-    order = list(boxes_by_frame)
-    tracks: dict[int, dict[int, Box]] = {}
-    for index, frame in enumerate(order):
-        for instance_id, box in boxes_by_frame[frame].items():
-            tracks.setdefault(instance_id, {})[index] = box
+    order, tracks = list(boxes_by_frame), _tracks_by_index(boxes_by_frame)
     area = lambda box: (box[2] - box[0] + 1) * (box[3] - box[1] + 1)  # noqa: E731
     repairs: dict[int, list] = {}
     for index, frame in enumerate(order):
@@ -197,11 +206,7 @@ def split_repairs(
     """
     if max_gap <= 0:
         return {}
-    order = list(boxes_by_frame)
-    tracks: dict[int, dict[int, Box]] = {}
-    for index, frame in enumerate(order):
-        for instance_id, box in boxes_by_frame[frame].items():
-            tracks.setdefault(instance_id, {})[index] = box
+    order, tracks = list(boxes_by_frame), _tracks_by_index(boxes_by_frame)
     pieces = {i for i, track in tracks.items() if len(track) <= max_piece_frames}
     repairs: dict[int, list] = {}
     for index, frame in enumerate(order):
