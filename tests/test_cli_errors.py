@@ -329,3 +329,50 @@ def test_output_below_a_regular_file_in_the_other_commands(root, capsys, tmp_pat
         "visualize": ["--root", str(root), "--sequence", SEQUENCE, "--labels", str(labels), "--out", str(out)],
     }[command]
     assert f"{blocker} is a file, not a folder" in error_line(capsys, command, *args)
+
+
+def _without(config: dict, dotted: str) -> dict:
+    config = json.loads(json.dumps(config))
+    *parents, leaf = dotted.split(".")
+    node = config
+    for key in parents:
+        node = node[key]
+    del node[leaf]
+    return config
+
+
+def test_a_folder_made_before_an_option_was_added_resumes_at_its_default(tmp_path):
+    import dataclasses
+
+    from vsrd.autolabel.config import preset
+    from vsrd.commands.autolabel_resume import check_resume
+    from vsrd.data.sequence import DataError
+
+    fast = preset("fast")
+    out = tmp_path / "out"
+    fake_finished_run(out, _without(fast.to_dict(), "targets.min_instance_views"), None)
+    assert check_resume(out, fast, SEQUENCE, None, overwrite=False)
+    wider = dataclasses.replace(fast, targets=dataclasses.replace(fast.targets, min_instance_views=8))
+    with pytest.raises(DataError, match=r"differs in targets\.min_instance_views"):
+        check_resume(out, wider, SEQUENCE, None, overwrite=False)
+
+
+def test_a_paper_run_from_before_ray_chunks_resumes(tmp_path):
+    from vsrd.autolabel.config import preset
+    from vsrd.commands.autolabel_resume import check_resume
+    from vsrd.data.sequence import DataError
+
+    paper = preset("paper")
+    assert paper.render.ray_chunk is not None  # the preset's chunks are not the class default
+    before = _without(paper.to_dict(), "render.ray_chunk")
+    out = tmp_path / "out"
+    fake_finished_run(out, before, None)
+    assert check_resume(out, paper, SEQUENCE, None, overwrite=False)
+    one_pass = json.loads(json.dumps(paper.to_dict()))
+    one_pass["render"]["ray_chunk"] = None
+    (out / "config.json").write_text(json.dumps(one_pass))
+    assert check_resume(out, paper, SEQUENCE, None, overwrite=False)
+    one_pass["optim"]["steps"] = 7  # a field that changes the labels still refuses
+    (out / "config.json").write_text(json.dumps(one_pass))
+    with pytest.raises(DataError, match=r"optim\.steps"):
+        check_resume(out, paper, SEQUENCE, None, overwrite=False)

@@ -117,7 +117,7 @@ class Autolabel:
             config: AutolabelConfig = self.config
             sequence = restrict_frames(open_sequence(self.root, self.sequence), frames)
             ensure_output_folder(self.out)
-            config_existed = check_resume(self.out, config.to_dict(), sequence.name, self.frames,
+            config_existed = check_resume(self.out, config, sequence.name, self.frames,
                                           self.overwrite)
         except (DataError, ValueError, FileNotFoundError) as error:
             print(f"vsrd autolabel: error: {error}", file=sys.stderr)

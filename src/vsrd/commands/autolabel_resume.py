@@ -6,13 +6,16 @@ made with the same resolved configuration (preset, ``--steps``) and, per sequenc
 the configuration (written by the run) and ``OUT/run.json`` the frame range per sequence
 (``{"<sequence>": "a:b" or null}``). Once the folder holds finished target records, a mismatch is refused unless ``--overwrite`` is
 given, which
-deletes the folder's earlier autolabel outputs and starts afresh. A run that fails before it
+deletes the folder's earlier autolabel outputs and starts afresh. A folder made before an upgrade
+resumes when the options added since hold their defaults and the rest matches (fields that
+change only speed and memory, :data:`RESULT_NEUTRAL`, never block a resume). A run that fails before it
 finished a target removes the ``config.json`` / ``run.json`` it created, so it leaves no
 half-way output.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -24,11 +27,47 @@ RUN_FILE = "run.json"
 OUTPUT_FOLDERS = ("labels", "targets")
 
 
-def _differences(old: object, new: object, path: str = "") -> list[str]:
+RESULT_NEUTRAL = frozenset({"render.ray_chunk"})
+"""Configuration fields that change memory and speed only, not the labels (beyond float
+round-off): a resume may differ in them. ``render.ray_chunk`` back-propagates the same loss in
+pieces (losses equal to 4e-6 relative, bench/autolabel_speed.md)."""
+
+_ABSENT = object()
+
+
+def _field_defaults(config: object) -> object:
+    """The class default of every field of a (nested) dataclass configuration, as JSON values;
+    fields without a default map to a value nothing equals."""
+    if not dataclasses.is_dataclass(config):
+        return _ABSENT
+    defaults = {}
+    for field in dataclasses.fields(config):
+        value = getattr(config, field.name)
+        if dataclasses.is_dataclass(value):
+            defaults[field.name] = _field_defaults(value)
+        elif field.default is not dataclasses.MISSING:
+            defaults[field.name] = json.loads(json.dumps(field.default))
+        elif field.default_factory is not dataclasses.MISSING:
+            defaults[field.name] = json.loads(json.dumps(field.default_factory()))
+        else:
+            defaults[field.name] = _ABSENT
+    return defaults
+
+
+def _differences(old: object, new: object, defaults: object = _ABSENT, path: str = "") -> list[str]:
+    """Dotted paths where two JSON configurations differ. A key the old one lacks is no
+    difference when the new value is that field's class default (an option added by an upgrade,
+    whose default keeps the earlier behaviour); :data:`RESULT_NEUTRAL` paths never differ."""
+    if path in RESULT_NEUTRAL:
+        return []
     if isinstance(old, dict) and isinstance(new, dict):
         found = []
         for key in sorted(set(old) | set(new), key=str):
-            found += _differences(old.get(key), new.get(key), f"{path}.{key}" if path else str(key))
+            default = defaults.get(key, _ABSENT) if isinstance(defaults, dict) else _ABSENT
+            child = f"{path}.{key}" if path else str(key)
+            if key not in old and new.get(key) == default:
+                continue
+            found += _differences(old.get(key), new.get(key), default, child)
         return found
     return [] if old == new else [path or "(all)"]
 
@@ -45,12 +84,15 @@ def _read_json(path: Path) -> object:
         raise DataError(f"{path}: unreadable ({error}); use --overwrite to start afresh") from None
 
 
-def check_resume(out: Path, config: dict, sequence: str, frames: str | None, overwrite: bool) -> bool:
+def check_resume(out: Path, config: object, sequence: str, frames: str | None, overwrite: bool) -> bool:
     """Refuse (or, with ``overwrite``, clear) an output folder made by a different run.
+
+    Options added to the configuration since the folder was made do not count as a difference
+    while they hold their class defaults, nor do :data:`RESULT_NEUTRAL` fields.
 
     Args:
         out: the output folder.
-        config: the run's resolved configuration (``AutolabelConfig.to_dict()``).
+        config: the run's resolved configuration (an ``AutolabelConfig``).
         sequence: the sequence name.
         frames: the ``--frames`` text (None: all frames).
         overwrite: delete earlier outputs (config.json, run.json, labels/, targets/) instead.
@@ -71,7 +113,8 @@ def check_resume(out: Path, config: dict, sequence: str, frames: str | None, ove
         return False
     existed = config_path.is_file()
     if existed and _records(out / "targets"):
-        changed = _differences(_read_json(config_path), json.loads(json.dumps(config)))
+        changed = _differences(_read_json(config_path), json.loads(json.dumps(config.to_dict())),
+                               _field_defaults(config))
         if changed:
             shown = ", ".join(changed[:4]) + (f" and {len(changed) - 4} more" if len(changed) > 4 else "")
             raise DataError(
