@@ -114,9 +114,6 @@ CONFIGS = {
     "new-static+merge": lambda: static_robust_with(relink_max_gap=0, split_max_gap=0, merge_max_gap=2),
     "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
     "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
-    "new-static+ids+views": lambda: dataclasses.replace(
-        static_robust_with(relink_max_gap=3, split_max_gap=2),
-        targets=dataclasses.replace(fast_preset().targets, min_instance_views=8)),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
                                                   motion=None),
     "old-static+repair": lambda: dataclasses.replace(fast_with(

@@ -214,36 +214,3 @@ def test_a_key_id_without_a_mask_in_its_group_is_dropped_and_logged(caplog):
     assert len(lone) == 1, "frame 14's key (7, 8) differs from both neighbours"
     assert lone[0].instance_ids == (7,) and lone[0].dropped_ids == (8,)
     assert any("lacks 8" in r.getMessage() for r in caplog.records if r.levelname == "WARNING")
-
-
-def _near_car_frames():
-    """Car 7 in frames 0..49; a near car 8 passing through frames 22..27 only (as near parked
-    cars do); car 8 never leaves the key, so frames 22..27 are one group with target 24."""
-    ids = {frame: (7,) for frame in range(50)}
-    ids.update({frame: (7, 8) for frame in range(22, 28)})
-    return ids
-
-
-def test_a_near_car_gets_extra_source_views_nearest_the_target():
-    released, _ = find_targets(_near_car_frames(), TargetConfig(num_sources=16), "seq")
-    near = next(t for t in released if t.instance_ids == (7, 8))
-    assert near.target_frame == 24
-    views_of_8 = lambda target: sum(22 <= f <= 27 for f in target.view_frames)
-    assert views_of_8(near) == 3  # the target and the two evenly spread sources in 22..27
-    per_car, _ = find_targets(_near_car_frames(), TargetConfig(num_sources=16, min_instance_views=5), "seq")
-    wider = next(t for t in per_car if t.instance_ids == (7, 8))
-    assert views_of_8(wider) == 5
-    assert set(near.source_frames) < set(wider.source_frames)
-    added = set(wider.source_frames) - set(near.source_frames)
-    assert all(abs(f - 24) <= 2 for f in added)  # nearest the target first
-    assert 24 not in wider.source_frames
-    # Car 7 alone (the other groups) has views enough: nothing added there.
-    for before, after in zip(released, per_car):
-        if before.instance_ids == (7,):
-            assert before.source_frames == after.source_frames
-
-
-def test_extra_views_stop_when_the_window_has_none_left():
-    per_car, _ = find_targets(_near_car_frames(), TargetConfig(num_sources=16, min_instance_views=40), "seq")
-    wider = next(t for t in per_car if t.instance_ids == (7, 8))
-    assert set(range(22, 28)) - {24} <= set(wider.source_frames)

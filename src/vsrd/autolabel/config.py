@@ -60,12 +60,6 @@ class TargetConfig:
     """eta: a source frame must show at least this fraction of the target's instances."""
     num_sources: int = 16
     """Source frames per target (spread evenly over the co-visibility window); fewer = skip."""
-    min_instance_views: int = 0
-    """Per-car source views: a target instance visible (the 128 px / 16 px rule) in fewer than
-    this many of the target's views gets more source frames, the window's frames nearest the
-    target where it is visible, until it has this many or the window has none left. Near cars
-    pass through few frames, so the 16 evenly spread sources see them in 2-4 views. 0 (the
-    released code): the 16 sources only."""
 
 
 @dataclass(frozen=True)

@@ -19,9 +19,7 @@ Pipeline, all on 2D instance masks only (never 3D ground truth):
    the poses.
 6. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
    at least ``eta`` of the target's instances.
-7. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window;
-   :func:`with_instance_views` (off unless ``min_instance_views > 0``) adds the window frames
-   nearest the target where a car seen in too few of those views is visible.
+7. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
 """
 
 from __future__ import annotations
@@ -281,37 +279,6 @@ def spread_evenly(frames: list[int], count: int) -> list[int]:
     return [int(chunk[(len(chunk) - 1) // 2]) for chunk in chunks]
 
 
-def with_instance_views(
-    sources: list[int],
-    window: list[int],
-    target_frame: int,
-    visible: dict[int, tuple[int, ...]],
-    min_views: int,
-) -> list[int]:
-    """``sources`` plus, for each target instance seen in fewer than ``min_views`` of the views
-    (target + sources), the window's frames nearest the target where it is visible, until it
-    has ``min_views`` or the window has none left; sorted.
-
-    Args:
-        visible: visible ids of the target frame and of every window frame.
-
-    >>> visible = {f: (1, 2) if 3 <= f <= 5 else (1,) for f in range(9)}
-    >>> with_instance_views([0, 8], [0, 1, 2, 3, 5, 6, 7, 8], 4, visible, 3)
-    [0, 3, 5, 8]
-    """
-    chosen = set(sources)
-    nearest_first = sorted(window, key=lambda frame: (abs(frame - target_frame), frame))
-    for instance_id in visible[target_frame]:
-        views = sum(instance_id in visible[f] for f in (target_frame, *chosen))
-        for frame in nearest_first:
-            if views >= min_views:
-                break
-            if frame not in chosen and frame != target_frame and instance_id in visible[frame]:
-                chosen.add(frame)
-                views += 1
-    return sorted(chosen)
-
-
 def find_targets(
     ids_by_frame: dict[int, tuple[int, ...]],
     config: TargetConfig,
@@ -371,11 +338,7 @@ def find_targets(
             sequence=sequence_name,
             target_frame=target_frame,
             group_frames=group,
-            source_frames=tuple(with_instance_views(
-                spread_evenly(window, config.num_sources), window, target_frame,
-                {frame: visible[frame] for frame in (target_frame, *window)},
-                config.min_instance_views,
-            )),
+            source_frames=tuple(spread_evenly(window, config.num_sources)),
             instance_ids=tuple(i for i in key if i in visible[target_frame]),
             dropped_ids=tuple(sorted(short | set(missing))),
             gap_filled_ids=tuple(sorted(
