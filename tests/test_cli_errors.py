@@ -350,10 +350,10 @@ def test_a_folder_made_before_an_option_was_added_resumes_at_its_default(tmp_pat
 
     fast = preset("fast")
     out = tmp_path / "out"
-    fake_finished_run(out, _without(fast.to_dict(), "targets.min_instance_views"), None)
+    fake_finished_run(out, _without(fast.to_dict(), "robust.merge_max_gap"), None)
     assert check_resume(out, fast, SEQUENCE, None, overwrite=False)
-    wider = dataclasses.replace(fast, targets=dataclasses.replace(fast.targets, min_instance_views=8))
-    with pytest.raises(DataError, match=r"differs in targets\.min_instance_views"):
+    wider = dataclasses.replace(fast, robust=dataclasses.replace(fast.robust, merge_max_gap=2))
+    with pytest.raises(DataError, match=r"differs in robust\.merge_max_gap"):
         check_resume(out, wider, SEQUENCE, None, overwrite=False)
 
 
