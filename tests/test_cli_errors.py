@@ -370,8 +370,14 @@ def test_a_paper_run_from_before_ray_chunks_resumes(tmp_path):
     assert check_resume(out, paper, SEQUENCE, None, overwrite=False)
     one_pass = json.loads(json.dumps(paper.to_dict()))
     one_pass["render"]["ray_chunk"] = None
+    one_pass["render"]["residual_softmin_cutoff"] = None  # evaluated everywhere, as before
     (out / "config.json").write_text(json.dumps(one_pass))
     assert check_resume(out, paper, SEQUENCE, None, overwrite=False)
+    approximate = json.loads(json.dumps(one_pass))
+    approximate["render"]["residual_softmin_cutoff"] = 2.0  # a real approximation refuses
+    (out / "config.json").write_text(json.dumps(approximate))
+    with pytest.raises(DataError, match=r"residual_softmin_cutoff"):
+        check_resume(out, paper, SEQUENCE, None, overwrite=False)
     one_pass["optim"]["steps"] = 7  # a field that changes the labels still refuses
     (out / "config.json").write_text(json.dumps(one_pass))
     with pytest.raises(DataError, match=r"optim\.steps"):

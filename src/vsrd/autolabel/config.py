@@ -155,7 +155,8 @@ class RenderConfig:
     """k: evaluate an instance's residual at a sample only where its cuboid SDF is below the
     nearest cuboid's + 1 m + k x temperature, 0 farther out: there its soft-union weight is below
     e^-k of the nearest instance's (a speed approximation, about 4e-8 m of scene SDF at k = 20;
-    ``SilhouetteScene.residual_reach``). None = everywhere (paper)."""
+    ``SilhouetteScene.residual_reach``). None = everywhere (the released code); ``paper`` sets
+    :data:`PAPER_RESIDUAL_CUTOFF`."""
     ray_chunk: int | None = None
     """Rays per chunk of the dense renderer (``paper``): the no-gradient coarse pass evaluates
     that many rays at a time, and each chunk's silhouette and eikonal terms are rendered and
@@ -379,10 +380,23 @@ residual step is 1.07x faster with one thread on a quiet machine (1.27x under lo
 with two (bench/autolabel_speed.md, "Ray chunks")."""
 
 
+PAPER_RESIDUAL_CUTOFF = 20.0
+"""``paper``'s ``render.residual_softmin_cutoff``: an instance's residual is skipped where its
+soft-union weight is below e^-20 of the nearest instance's, which moves the scene SDF by at most
+about 4e-8 m (below float32 resolution at 0.5 m) and the rendered labels by less than 2e-9. The
+same losses as evaluating everywhere (within 3e-7 relative at six points of the schedule) while
+a residual step's CPU seconds fall as the temperature anneals: 1.14x right after the warm-up,
+3.2x at the last steps, 1.67x on average over the residual phase (one thread, 8 cars, 17 views;
+bench/autolabel_speed.md, "Residual cutoff over the schedule")."""
+
+
 def paper_preset() -> AutolabelConfig:
     """The released code's values (DESIGN.md), unchanged; its 1000 rays are rendered and
-    back-propagated :data:`PAPER_RAY_CHUNK` at a time (the same numbers to round-off)."""
-    return AutolabelConfig(preset="paper", render=RenderConfig(ray_chunk=PAPER_RAY_CHUNK))
+    back-propagated :data:`PAPER_RAY_CHUNK` at a time and a residual is skipped where its
+    soft-union weight is below e^-20 (:data:`PAPER_RESIDUAL_CUTOFF`): the same numbers to
+    float round-off, faster and leaner."""
+    return AutolabelConfig(preset="paper", render=RenderConfig(
+        ray_chunk=PAPER_RAY_CHUNK, residual_softmin_cutoff=PAPER_RESIDUAL_CUTOFF))
 
 
 def quick_preset() -> AutolabelConfig:

@@ -27,10 +27,21 @@ RUN_FILE = "run.json"
 OUTPUT_FOLDERS = ("labels", "targets")
 
 
-RESULT_NEUTRAL = frozenset({"render.ray_chunk"})
+def _exact_enough_cutoff(value: object) -> bool:
+    """A residual soft-min cutoff that changes the scene SDF by float round-off only."""
+    return value is None or (isinstance(value, (int, float)) and value >= 20)
+
+
+RESULT_NEUTRAL = {
+    "render.ray_chunk": lambda old, new: True,
+    "render.residual_softmin_cutoff":
+        lambda old, new: _exact_enough_cutoff(old) and _exact_enough_cutoff(new),
+}
 """Configuration fields that change memory and speed only, not the labels (beyond float
-round-off): a resume may differ in them. ``render.ray_chunk`` back-propagates the same loss in
-pieces (losses equal to 4e-6 relative, bench/autolabel_speed.md)."""
+round-off), each with a test of which old and new values are interchangeable: a resume may
+differ there. ``render.ray_chunk`` back-propagates the same loss in pieces (losses equal to
+4e-6 relative); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
+4e-8 m (bench/autolabel_speed.md)."""
 
 _ABSENT = object()
 
@@ -57,8 +68,9 @@ def _field_defaults(config: object) -> object:
 def _differences(old: object, new: object, defaults: object = _ABSENT, path: str = "") -> list[str]:
     """Dotted paths where two JSON configurations differ. A key the old one lacks is no
     difference when the new value is that field's class default (an option added by an upgrade,
-    whose default keeps the earlier behaviour); :data:`RESULT_NEUTRAL` paths never differ."""
-    if path in RESULT_NEUTRAL:
+    whose default keeps the earlier behaviour), nor are :data:`RESULT_NEUTRAL` paths whose old and
+    new values are interchangeable."""
+    if path in RESULT_NEUTRAL and RESULT_NEUTRAL[path](old, new):
         return []
     if isinstance(old, dict) and isinstance(new, dict):
         found = []
