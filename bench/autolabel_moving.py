@@ -82,9 +82,16 @@ ROWS = {
     "motion-wheel-contact-grounded-start-float-0.1": lambda: _wheel_contact(
         _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1)),
     "motion-static-when-cut": lambda: _with_motion(static_when_cut=True),
+    "motion-saturated-yaw-rate-0.8": lambda: _with_motion(saturated_yaw_rate=0.8),
+    "motion-no-saturated-yaw-rate": lambda: _with_motion(saturated_yaw_rate=0.0),
+    "motion-wheel-contact-grounded-start-float-0.1-saturated-yaw-rate-0.8": lambda: _wheel_contact(
+        _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1,
+                     saturated_yaw_rate=0.8)),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
-default motion model; the others change one design choice of it."""
+default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with
+``saturated_yaw_rate=0.8``, so ``motion`` and ``motion-saturated-yaw-rate-0.8`` are the same and
+``motion-no-saturated-yaw-rate`` is ``fast`` before); the others change one design choice of it."""
 
 
 def box7(obj: KittiObject) -> np.ndarray:

@@ -465,6 +465,14 @@ class MotionConfig:
     """Bound of the yaw rate (rad/s): ``omega = max_yaw_rate tanh(raw)``."""
     min_speed: float = 1.0
     """A box is moving only if its fitted speed exceeds this (m/s)."""
+    saturated_yaw_rate: float = 0.8
+    """...and its fitted yaw rate stays below this share of ``max_yaw_rate`` (0: off). A moving
+    hypothesis that turns the box (nearly) as fast as the model allows is taken for what it
+    was where measured, a fit of the changing 2D boxes of a near parked car the camera passes
+    (the demo scene's parked car at 10 m: moving at 2-3 m/s turning at 0.51-0.58 rad/s), not a
+    car's travel; the moving cars of ``bench/autolabel_moving.py`` called moving with a usable
+    box turn at most 0.36 rad/s (docs/decisions.md, "Moving cars"). On in ``fast`` (the motion
+    model's default) since 2026-12-18."""
     static_when_cut: bool = False
     """A box whose mask in the target view is cut by the image border stays static (its cut 2D
     boxes change as the camera moves past, which a moving hypothesis can mimic)."""

@@ -66,10 +66,14 @@ def select_moving(
     moving_loss: Float[Tensor, " N"],
     speed: Float[Tensor, " N"],
     config: MotionConfig,
+    yaw_rate: Float[Tensor, " N"] | None = None,
 ) -> Bool[Tensor, " N"]:
     """The decision rule: moving where the moving hypothesis explains the mask boxes clearly
     better (``moving_loss < loss_ratio * static_loss`` and ``static_loss - moving_loss >
-    min_loss_gain``) and its speed exceeds ``min_speed``.
+    min_loss_gain``) and its speed exceeds ``min_speed``; with ``yaw_rate`` (rad/s) and
+    ``config.saturated_yaw_rate`` > 0, not where ``|yaw_rate|`` reaches that share of
+    ``max_yaw_rate`` (the fit turns the box as fast as the model lets it: see
+    :class:`~vsrd.autolabel.config.MotionConfig`).
 
     Example:
         >>> select_moving(torch.tensor([4.0, 4.0, 4.0, 1.0]), torch.tensor([1.0, 3.9, 1.0, 0.2]),
@@ -79,7 +83,10 @@ def select_moving(
     clearly_better = (moving_loss < config.loss_ratio * static_loss) & (
         static_loss - moving_loss > config.min_loss_gain
     )
-    return clearly_better & (speed.abs() > config.min_speed)
+    flags = clearly_better & (speed.abs() > config.min_speed)
+    if yaw_rate is not None and config.saturated_yaw_rate > 0:
+        flags = flags & (yaw_rate.abs() < config.saturated_yaw_rate * config.max_yaw_rate)
+    return flags
 
 
 def fit_moving_hypothesis(
@@ -246,7 +253,7 @@ def choose_motion(
     """Per box, the static ``(centre, size, yaw)`` or the moving ``(centre, size, yaw, speed,
     yaw_rate)`` hypothesis by :func:`select_moving`; boxes not ``eligible`` stay static."""
     centre_m, size_m, yaw_m, speed, yaw_rate = moving
-    flags = select_moving(static_loss, moving_loss, speed, config)
+    flags = select_moving(static_loss, moving_loss, speed, config, yaw_rate)
     if eligible is not None:
         flags = flags & eligible
     pick = lambda m, s: torch.where(flags.reshape(-1, *[1] * (m.dim() - 1)), m, s)  # noqa: E731
