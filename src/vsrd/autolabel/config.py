@@ -471,8 +471,9 @@ class MotionConfig:
     was where measured, a fit of the changing 2D boxes of a near parked car the camera passes
     (the demo scene's parked car at 10 m: moving at 2-3 m/s turning at 0.51-0.58 rad/s), not a
     car's travel; the moving cars of ``bench/autolabel_moving.py`` called moving with a usable
-    box turn at most 0.36 rad/s (docs/decisions.md, "Moving cars"). On in ``fast`` (the motion
-    model's default) since 2026-12-18."""
+    box turn at most 0.31 rad/s (docs/decisions.md, "Moving cars"). On in ``fast`` (the motion
+    model's default) since 2026-12-18. The threshold scales with ``max_yaw_rate``: a real turn
+    fitted at the bound is held static too."""
     static_when_cut: bool = False
     """A box whose mask in the target view is cut by the image border stays static (its cut 2D
     boxes change as the camera moves past, which a moving hypothesis can mimic)."""
