@@ -84,6 +84,7 @@ ROWS = {
     "motion-static-when-cut": lambda: _with_motion(static_when_cut=True),
     "motion-saturated-yaw-rate-0.8": lambda: _with_motion(saturated_yaw_rate=0.8),
     "motion-no-saturated-yaw-rate": lambda: _with_motion(saturated_yaw_rate=0.0),
+    "motion-ratio-0.7-gain-3": lambda: _with_motion(loss_ratio=0.7, min_loss_gain=3.0),
     "motion-wheel-contact-grounded-start-float-0.1-saturated-yaw-rate-0.8": lambda: _wheel_contact(
         _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1,
                      saturated_yaw_rate=0.8)),
