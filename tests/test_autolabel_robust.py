@@ -173,6 +173,27 @@ def test_view_consistency_confidence_ranks_a_box_seen_in_few_views_lower():
     assert never.tolist() == [0.0, 0.0, 0.0]
 
 
+def test_median_view_consistency_ignores_a_few_disagreeing_views():
+    from vsrd.autolabel.view_confidence import view_consistency_confidence
+
+    box = torch.tensor([0.0, 0.0, 10.0, 10.0])
+    projected = box.repeat(8, 2, 1)
+    masks = projected.clone()
+    masks[:2, 0] = torch.tensor([5.0, 0.0, 15.0, 10.0])  # instance 0: 2 of 8 views off (IoU 1/3)
+    masks[:, 1] = torch.tensor([5.0, 0.0, 15.0, 10.0])   # instance 1: off in every view
+    valid, seen = torch.ones(8, 2, dtype=torch.bool), torch.ones(8, 2, dtype=torch.bool)
+    mean = view_consistency_confidence(projected, valid, masks, seen)
+    median = view_consistency_confidence(projected, valid, masks, seen, reduction="median")
+    assert float(mean[0]) == pytest.approx((6 + 2 / 3) / 8)
+    assert float(median[0]) == pytest.approx(1.0)
+    assert float(median[1]) == pytest.approx(1 / 3) == pytest.approx(float(mean[1]))
+    unseen = view_consistency_confidence(projected, valid, masks, torch.zeros(8, 2, dtype=torch.bool),
+                                         reduction="median")
+    assert unseen.tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="reduction"):
+        view_consistency_confidence(projected, valid, masks, seen, reduction="max")
+
+
 def test_paper_preset_keeps_every_robust_piece_off():
     from vsrd.autolabel.config import paper_preset, quick_preset
 

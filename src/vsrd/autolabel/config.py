@@ -329,6 +329,9 @@ class RobustConfig:
     confidence_visible_power: float = 0.25
     """"view-consistency": the exponent of the share of views with a mask (0.5 before the
     segmenter-noise bench: a missed mask then costs a right box too much)."""
+    confidence_view_reduction: Literal["mean", "median"] = "mean"
+    """"view-consistency": how the per-view IoUs of a box are reduced: their mean, or their
+    median (a few views that a robust weighting let the box disagree with do not mark it down)."""
 
 
 @dataclass(frozen=True)

@@ -39,6 +39,7 @@ def view_consistency_confidence(
     mask_boxes: Float[Tensor, "V N 4"],
     mask_visible: Bool[Tensor, "V N"],
     visible_power: float = 0.5,
+    reduction: str = "mean",
 ) -> Float[Tensor, " N"]:
     """Per box, the mean IoU of its projections with its instance's mask boxes over the views
     where that instance has a mask, times the share of views with a mask to ``visible_power``;
@@ -49,6 +50,7 @@ def view_consistency_confidence(
         projected_valid: whether box ``n`` projects into view ``v`` (IoU 0 where not).
         mask_boxes: the instances' tight mask boxes (pixels), same columns.
         mask_visible: whether instance ``n`` has a mask in view ``v``.
+        reduction: "mean" or "median" of the IoUs over the views with a mask.
 
     Example:
         >>> box = torch.tensor([[[0.0, 0.0, 10.0, 10.0]]]).repeat(4, 1, 1)
@@ -60,9 +62,15 @@ def view_consistency_confidence(
         iou = box_iou(projected, mask_boxes) * projected_valid.to(projected.dtype)
         seen = mask_visible.to(projected.dtype)
         count = seen.sum(dim=0)
-        mean_iou = (iou * seen).sum(dim=0) / count.clamp(min=1.0)
+        if reduction == "median":
+            typical = torch.where(mask_visible, iou, torch.nan).nanmedian(dim=0).values
+            typical = torch.nan_to_num(typical, nan=0.0)
+        elif reduction == "mean":
+            typical = (iou * seen).sum(dim=0) / count.clamp(min=1.0)
+        else:
+            raise ValueError(f"reduction must be 'mean' or 'median', got {reduction!r}")
         share = count / max(projected.shape[0], 1)
-        return (mean_iou * share**visible_power).clamp(0.0, 1.0)
+        return (typical * share**visible_power).clamp(0.0, 1.0)
 
 
 def score_view_consistency(
@@ -87,5 +95,6 @@ def score_view_consistency(
     confidence = view_consistency_confidence(
         projected, valid, views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns],
         visible_power=config.robust.confidence_visible_power,
+        reduction=config.robust.confidence_view_reduction,
     )
     return confidence.double().numpy()
