@@ -3,6 +3,7 @@ ground truth?
 
     python bench/detector.py                     # the issue's protocol (hours on a 2-core CPU)
     python bench/detector.py --work W --frames 40 --seeds 0 --autolabel-max-targets 6   # reduced
+    python bench/detector.py --work W --frames 100 --test-frames 40   # section 6 of bench/detector.md
 
 Defaults are the protocol of issue 14: 6 training sequences of ``vsrd synth`` (seeds 0-5, 100
 frames each = 600 frames, half resolution, 10-20 parked and 1-3 moving cars), 2 held-out test
@@ -19,7 +20,10 @@ the recipe's 352x96 input). Rows:
 
 Every row uses the same label filter (``vsrd.detector.label_filter``; ``--unfiltered`` for the
 old rule). Reported: AP40 BEV and 3D at IoU 0.3 and 0.5, Easy and Hard, on the test sequences
-(mean and spread over seeds), and the pseudo labels' own AP on the training frames they label.
+(mean and spread over seeds), the pseudo labels' own AP on the training frames they label and
+the share of training frames that have labels (``label_quality.json``). Sequences are rebuilt
+byte for byte from their seed and frame count, so ``--test-frames 40`` gives the test set of
+section 5 beside 100-frame training sequences.
 
 Each step is skipped when its output exists in ``--work`` (a rerun resumes; a row's result is
 ``runs/<row>/seed<k>/result.json``), so rows can run in separate processes (``--runs``) and
@@ -71,12 +75,15 @@ MOVING = (2, 3, 1, 2, 3, 2)
 """Parked and moving cars of training sequence i (cycled): varied scenes."""
 
 
-def parse_arguments() -> argparse.Namespace:
+def parse_arguments(argv: list[str] | None = None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd_bench_detector"))
     parser.add_argument("--train-seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5])
     parser.add_argument("--test-seeds", type=int, nargs="+", default=[10, 11])
-    parser.add_argument("--frames", type=int, default=100, help="frames per synthetic sequence")
+    parser.add_argument("--frames", type=int, default=100, help="frames per synthetic training sequence")
+    parser.add_argument("--test-frames", type=int, default=None,
+                        help="frames per test sequence (default: --frames); sequences are generated from their "
+                             "seed deterministically, so --test-frames 40 rebuilds the 40-frame test set of section 5")
     parser.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="training seeds per row")
     parser.add_argument("--runs", nargs="+", default=list(ROWS), choices=list(ROWS))
     parser.add_argument("--pseudo-labels", type=Path, default=None,
@@ -106,7 +113,12 @@ def parse_arguments() -> argparse.Namespace:
     parser.add_argument("--tag", default="", help="suffix of the run folders (variants of a row)")
     parser.add_argument("--threads", type=int, default=1, help="torch intra-op threads")
     parser.add_argument("--table", action="store_true", help="only collect existing results")
-    return parser.parse_args()
+    return parser.parse_args(argv)
+
+
+def frames_per_test_sequence(args: argparse.Namespace) -> int:
+    """Frames per test sequence: ``--test-frames``, else ``--frames``."""
+    return args.test_frames if args.test_frames is not None else args.frames
 
 
 def make_sequences(root: Path, seeds: list[int], frames: int, varied: bool) -> list[str]:
@@ -158,7 +170,8 @@ def scored_copy(labels: Path, out: Path) -> None:
 
 
 def label_quality(gt: Path, pseudo: Path, names: list[str], work: Path) -> dict[str, object]:
-    """AP of the pseudo labels against ground truth on the frames they label."""
+    """AP of the pseudo labels against ground truth on the frames they label, and the share of
+    the training frames (ground-truth label files of ``names``) that have a pseudo-label file."""
     subset = work / "gt_labelled"
     scored = work / "pseudo_scored"
     shutil.rmtree(scored, ignore_errors=True)
@@ -171,7 +184,10 @@ def label_quality(gt: Path, pseudo: Path, names: list[str], work: Path) -> dict[
                 shutil.copy(gt / name / path.name, target)
             scored_copy(path, scored / name / path.name)
             frames += 1
-    return {"frames": frames, "ap": evaluate(subset, scored) if frames else {}}
+    training = sum(len(list((gt / name).glob("*.txt"))) for name in names)
+    return {"frames": frames, "training_frames": training,
+            "share_labelled": frames / training if training else 0.0,
+            "ap": evaluate(subset, scored) if frames else {}}
 
 
 def detector_setup(args: argparse.Namespace) -> tuple[DetectorConfig, object]:
@@ -281,7 +297,7 @@ def main() -> None:
         return
     data = work / "data"
     train_names = make_sequences(data, args.train_seeds, args.frames, varied=True)
-    test_names = make_sequences(data, args.test_seeds, args.frames, varied=False)
+    test_names = make_sequences(data, args.test_seeds, frames_per_test_sequence(args), varied=False)
     gt = work / "gt"
     export_labels(data, train_names + test_names, gt)
     test_gt = work / "gt_test"

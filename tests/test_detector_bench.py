@@ -1,4 +1,5 @@
-"""bench/detector.py: the labels' own AP accepts label files without a score column."""
+"""bench/detector.py: the labels' own AP (label files without a score column, share of frames
+labelled), test sequences rebuilt from their seed (``--test-frames``)."""
 
 import importlib.util
 import sys
@@ -56,3 +57,35 @@ def test_label_quality_keeps_existing_scores(bench, tmp_path):
     bench.label_quality(gt, pseudo, ["seq"], tmp_path / "work")
     copied = read_kitti_labels(tmp_path / "work" / "pseudo_scored" / "seq" / "0000000000.txt")
     assert copied[0].score == pytest.approx(0.4)
+
+
+def test_label_quality_reports_the_share_of_training_frames_labelled(bench, tmp_path):
+    gt, pseudo = tmp_path / "gt", tmp_path / "pseudo"
+    for index in range(4):  # 4 training frames, 1 of them without a pseudo-label file
+        write_kitti_labels(gt / "seq" / f"{index:010d}.txt", [car(-3.0, 10.0)])
+    for index in range(3):
+        write_kitti_labels(pseudo / "seq" / f"{index:010d}.txt", [car(-3.0, 10.0, score=0.9)])
+    quality = bench.label_quality(gt, pseudo, ["seq"], tmp_path / "work")
+    assert (quality["frames"], quality["training_frames"]) == (3, 4)
+    assert quality["share_labelled"] == pytest.approx(0.75)
+
+
+def test_test_frames_default_to_the_training_frames(bench):
+    assert bench.frames_per_test_sequence(bench.parse_arguments(["--frames", "100"])) == 100
+    args = bench.parse_arguments(["--frames", "100", "--test-frames", "40"])
+    assert (args.frames, bench.frames_per_test_sequence(args)) == (100, 40)
+
+
+def test_sequences_are_rebuilt_identically_from_their_seed(bench, tmp_path):
+    # what lets --test-frames reuse an earlier benchmark's test sequences
+    first = bench.make_sequences(tmp_path / "a", [10], 2, varied=False)
+    second = bench.make_sequences(tmp_path / "b", [10], 2, varied=False)
+    assert first == second
+    files = sorted(p.relative_to(tmp_path / "a") for p in (tmp_path / "a").rglob("*") if p.is_file())
+    assert any(p.suffix == ".png" for p in files)
+    for path in files:
+        assert (tmp_path / "a" / path).read_bytes() == (tmp_path / "b" / path).read_bytes(), path
+    # a different frame count is another sequence (another test set)
+    third = bench.make_sequences(tmp_path / "c", [10], 3, varied=False)
+    assert len(list((tmp_path / "c").rglob("*.png"))) > len(list((tmp_path / "a").rglob("*.png")))
+    assert third == first
