@@ -88,6 +88,7 @@ ROWS = {
     "motion-wheel-contact-grounded-start-float-0.1-saturated-yaw-rate-0.8": lambda: _wheel_contact(
         _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1,
                      saturated_yaw_rate=0.8)),
+    "motion-moving-wheel-contact-0.25": lambda: _with_motion(moving_ground_clearance=0.25),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with

@@ -521,6 +521,13 @@ class MotionConfig:
     """...and only where the free fit's bottom is more than this far (metres) off the ground
     plane (``camera_height`` below the camera): a free fit already on the ground keeps its
     place (0: wherever the loss test passes)."""
+    moving_ground_clearance: float = 0.0
+    """Wheel contacts for moving boxes only: the loop compares the masks of the boxes the
+    decision calls moving with the body-and-wheel-contacts box of this ground clearance
+    (metres, as ``RobustConfig.ground_clearance``, with its wheel insets), where a moving car's
+    mask bottom is its nearest wheel's contact, not its box's end; boxes kept static keep the
+    plain projection (0: off; a nonzero ``RobustConfig.ground_clearance`` already holds for
+    every box and wins)."""
     confidence: Literal["paper", "ground-contact"] = "paper"
     """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
     static boxes) or ground-contact (that times the expected BEV overlap under the depth

@@ -14,6 +14,7 @@ ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels
 from __future__ import annotations
 
 import logging
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -175,16 +176,27 @@ def scene_state_on_cpu(scene: SilhouetteScene) -> dict[str, Tensor]:
 
 
 def project_for_masks(
-    boxes: ViewBoxes, views: TargetViews, config: AutolabelConfig
+    boxes: ViewBoxes, views: TargetViews, config: AutolabelConfig,
+    moving: Tensor | None = None,
 ) -> tuple[Float[Tensor, "V N 4"], Tensor]:
     """The 2D boxes the masks are compared with: the boxes' own (paper), or with
     ``config.robust.ground_clearance`` the mask-like box of body and wheel contacts
-    (:func:`vsrd.autolabel.robust.project_mask_boxes`)."""
+    (:func:`vsrd.autolabel.robust.project_mask_boxes`), or with
+    ``config.motion.moving_ground_clearance`` that box for the ``moving`` boxes (``(N,)`` bool,
+    the decision's flags) and the boxes' own for the others."""
     near = config.optim.projection_near
-    if config.robust.ground_clearance <= 0:
-        return project_view_boxes(boxes, views, near)
-    return project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
-                              views.intrinsics, views.image_size, near, config.robust)
+    if config.robust.ground_clearance > 0:
+        return project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+                                  views.intrinsics, views.image_size, near, config.robust)
+    plain = project_view_boxes(boxes, views, near)
+    clearance = 0.0 if config.motion is None else config.motion.moving_ground_clearance
+    if clearance <= 0 or moving is None or not bool(moving.any()):
+        return plain
+    robust = dataclasses.replace(config.robust, ground_clearance=clearance)
+    wheels = project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+                                views.intrinsics, views.image_size, near, robust)
+    return (torch.where(moving[:, None], wheels[0], plain[0]),
+            torch.where(moving, wheels[1], plain[1]))
 
 
 def silhouette_targets(
@@ -345,10 +357,11 @@ def optimise_target(
     history: list[dict[str, float]] = []
     instance_of_box = torch.arange(len(views.instance_ids), device=device)
     nonfinite_steps, step = 0, -1
+    moving_flags = None if scene.motion is None else scene.motion.moving
     for step in range(optim.steps):
         schedule = step_schedule(step, config)
         view_boxes = boxes_per_view(scene, views)
-        projected, _ = project_for_masks(view_boxes, views, config)
+        projected, _ = project_for_masks(view_boxes, views, config, moving_flags)
         if step % parts.rematch_every == 0:
             instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         optimizer.zero_grad(set_to_none=True)
@@ -392,7 +405,8 @@ def optimise_target(
         log.warning("%d of %d steps had non-finite gradients and were skipped",
                     nonfinite_steps, step + 1)
     with torch.no_grad():
-        projected, _ = project_for_masks(boxes_per_view(scene, views), views, config)
+        projected, _ = project_for_masks(boxes_per_view(scene, views), views, config,
+                                         moving_flags)
         instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         centre, size, yaw = scene.boxes.decode()
     motion_out = None if scene.motion is None else final_motion(scene.boxes, scene.motion)
