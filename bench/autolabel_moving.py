@@ -54,7 +54,10 @@ DATA = {
 
 
 def _with_motion(**changes) -> AutolabelConfig:
-    return dataclasses.replace(fast_preset(), motion=MotionConfig(**changes))
+    """``fast`` with its motion settings changed (before round 5: ``MotionConfig(**changes)``,
+    the same but for ``moving_ground_clearance``, which ``fast`` sets since then)."""
+    base = fast_preset()
+    return dataclasses.replace(base, motion=dataclasses.replace(base.motion, **changes))
 
 
 def _wheel_contact(config: AutolabelConfig) -> AutolabelConfig:
@@ -89,11 +92,15 @@ ROWS = {
         _with_motion(grounded_static_start=1.1, grounded_static_start_float=0.1,
                      saturated_yaw_rate=0.8)),
     "motion-moving-wheel-contact-0.25": lambda: _with_motion(moving_ground_clearance=0.25),
+    "motion-no-moving-wheel-contact": lambda: _with_motion(moving_ground_clearance=0.0),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with
 ``saturated_yaw_rate=0.8``, so ``motion`` and ``motion-saturated-yaw-rate-0.8`` are the same and
-``motion-no-saturated-yaw-rate`` is ``fast`` before); the others change one design choice of it."""
+``motion-no-saturated-yaw-rate`` is ``fast`` before); since round 5 (2026-12-18) ``fast`` also has
+``moving_ground_clearance=0.25``, so ``motion`` and ``motion-moving-wheel-contact-0.25`` are the
+same and ``motion-no-moving-wheel-contact`` is ``fast`` before round 5; the others change one
+design choice of it (rows of earlier rounds ran without the moving clearance)."""
 
 
 def box7(obj: KittiObject) -> np.ndarray:

@@ -81,3 +81,11 @@ def test_the_moving_car_is_placed_at_its_depth_and_the_parked_car_is_unchanged()
     # The parked car's fit is exactly today's.
     torch.testing.assert_close(torch.from_numpy(results[CLEARANCE].centre[0]),
                                torch.from_numpy(results[0.0].centre[0]))
+
+
+def test_fast_has_wheel_contacts_for_moving_boxes_and_paper_with_motion_does_not():
+    from vsrd.autolabel.config import paper_preset
+
+    assert fast_preset().motion.moving_ground_clearance == CLEARANCE
+    assert paper_preset().motion is None  # paper stays the released code's static model
+    assert paper_preset().with_motion(True).motion.moving_ground_clearance == 0.0

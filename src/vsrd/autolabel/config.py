@@ -419,7 +419,8 @@ def fast_preset() -> AutolabelConfig:
     most 500 steps (learning rates decay to 1/100, std and temperature anneal over them),
     usually stopped earlier by the motion test; no residual distance field (it shapes the
     silhouette, not the box, and costs about 3x per step); moving cars by the motion model
-    (:class:`MotionConfig`, bench/autolabel_moving.md; ``config.motion:none`` for the static
+    (:class:`MotionConfig`, bench/autolabel_moving.md, with wheel contacts for the boxes it
+    calls moving: ``moving_ground_clearance=0.25``; ``config.motion:none`` for the static
     world); the view-consistency confidence (ranks labels by their error better than the
     paper's group IoU on exact and noisy data, boxes unchanged: bench/autolabel_robust.md,
     docs/decisions.md)."""
@@ -430,7 +431,8 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
-        motion=MotionConfig(),
+        # Wheel contacts for moving boxes (round 5, docs/decisions.md "Moving cars").
+        motion=MotionConfig(moving_ground_clearance=0.25),
         robust=RobustConfig(confidence="view-consistency"),
     )
 
