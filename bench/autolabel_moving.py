@@ -93,6 +93,8 @@ ROWS = {
                      saturated_yaw_rate=0.8)),
     "motion-moving-wheel-contact-0.25": lambda: _with_motion(moving_ground_clearance=0.25),
     "motion-no-moving-wheel-contact": lambda: _with_motion(moving_ground_clearance=0.0),
+    "motion-moving-wheel-contact-grounded-start-float-0.1": lambda: _with_motion(
+        grounded_static_start=1.1, grounded_static_start_float=0.1),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with
