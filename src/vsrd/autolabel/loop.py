@@ -13,8 +13,8 @@ ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels
 
 from __future__ import annotations
 
-import logging
 import dataclasses
+import logging
 import math
 import time
 from collections.abc import Callable
