@@ -422,7 +422,8 @@ def fast_preset() -> AutolabelConfig:
     most 500 steps (learning rates decay to 1/100, std and temperature anneal over them),
     usually stopped earlier by the motion test; no residual distance field (it shapes the
     silhouette, not the box, and costs about 3x per step); moving cars by the motion model
-    (:class:`MotionConfig`, bench/autolabel_moving.md; ``config.motion:none`` for the static
+    (:class:`MotionConfig`, bench/autolabel_moving.md, with wheel contacts for the boxes it
+    calls moving: ``moving_ground_clearance=0.25``; ``config.motion:none`` for the static
     world); the view-consistency confidence (ranks labels by their error better than the
     paper's group IoU on exact and noisy data, boxes unchanged: bench/autolabel_robust.md,
     docs/decisions.md)."""
@@ -433,7 +434,8 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
-        motion=MotionConfig(),
+        # Wheel contacts for moving boxes (round 5, docs/decisions.md "Moving cars").
+        motion=MotionConfig(moving_ground_clearance=0.25),
         robust=RobustConfig(confidence="view-consistency"),
     )
 
@@ -524,6 +526,13 @@ class MotionConfig:
     """...and only where the free fit's bottom is more than this far (metres) off the ground
     plane (``camera_height`` below the camera): a free fit already on the ground keeps its
     place (0: wherever the loss test passes)."""
+    moving_ground_clearance: float = 0.0
+    """Wheel contacts for moving boxes only: the loop compares the masks of the boxes the
+    decision calls moving with the body-and-wheel-contacts box of this ground clearance
+    (metres, as ``RobustConfig.ground_clearance``, with its wheel insets), where a moving car's
+    mask bottom is its nearest wheel's contact, not its box's end; boxes kept static keep the
+    plain projection (0: off; a nonzero ``RobustConfig.ground_clearance`` already holds for
+    every box and wins)."""
     confidence: Literal["paper", "ground-contact"] = "paper"
     """Confidence of moving boxes: paper (the mean 2D IoU of the boxes at each frame's time, as
     static boxes) or ground-contact (that times the expected BEV overlap under the depth
