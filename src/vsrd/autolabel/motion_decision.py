@@ -61,6 +61,15 @@ class MotionStart:
     grounded: Tensor | None = None
 
 
+def per_box_where(flags: Bool[Tensor, " N"], chosen: Tensor, other: Tensor) -> Tensor:
+    """Per box (the first axis), ``chosen`` where ``flags`` holds, else ``other``.
+
+    >>> per_box_where(torch.tensor([True, False]), torch.ones(2, 3), torch.zeros(2, 3)).tolist()
+    [[1.0, 1.0, 1.0], [0.0, 0.0, 0.0]]
+    """
+    return torch.where(flags.reshape(-1, *[1] * (chosen.dim() - 1)), chosen, other)
+
+
 def select_moving(
     static_loss: Float[Tensor, " N"],
     moving_loss: Float[Tensor, " N"],
@@ -256,10 +265,10 @@ def choose_motion(
     flags = select_moving(static_loss, moving_loss, speed, config, yaw_rate)
     if eligible is not None:
         flags = flags & eligible
-    pick = lambda m, s: torch.where(flags.reshape(-1, *[1] * (m.dim() - 1)), m, s)  # noqa: E731
     zero = torch.zeros_like(speed)
     return MotionStart(
-        centre=pick(centre_m, static[0]), size=pick(size_m, static[1]), yaw=pick(yaw_m, static[2]),
+        centre=per_box_where(flags, centre_m, static[0]),
+        size=per_box_where(flags, size_m, static[1]), yaw=per_box_where(flags, yaw_m, static[2]),
         speed=torch.where(flags, speed, zero), yaw_rate=torch.where(flags, yaw_rate, zero),
         moving=flags, static_loss=static_loss, moving_loss=moving_loss,
     )
@@ -329,9 +338,8 @@ def decide_motion(
             bottom = static[0][:, 1] + static[1][:, 1] / 2
             floats = (bottom - motion.camera_height).abs() > motion.grounded_static_start_float
             grounded = (held_loss <= motion.grounded_static_start * static_loss) & floats
-            pick = lambda g, s: torch.where(  # noqa: E731
-                grounded.reshape(-1, *[1] * (g.dim() - 1)), g, s.to(g.dtype))
-            static = tuple(pick(g, s) for g, s in zip(fits[1][:3], static))
+            static = tuple(per_box_where(grounded, g, s.to(g.dtype))
+                           for g, s in zip(fits[1][:3], static))
         static_loss = torch.minimum(static_loss, held_loss)
     eligible = (~cut_by_image_border(views.mask_boxes[0], views.image_size)
                 if motion.static_when_cut else None)
@@ -367,10 +375,8 @@ def motion_start(
     chosen = decide_motion(start, views, config, start_is_static_fit)
     flags = chosen.moving
     replaced = flags if chosen.grounded is None else flags | chosen.grounded
-    keep = lambda new, old: torch.where(  # noqa: E731
-        replaced.reshape(-1, *[1] * (new.dim() - 1)), new, old.to(new.dtype))
-    new_start = (keep(chosen.centre, start[0]), keep(chosen.size, start[1]),
-                 keep(chosen.yaw, start[2]))
+    new_start = tuple(per_box_where(replaced, new, old.to(new.dtype))
+                      for new, old in zip((chosen.centre, chosen.size, chosen.yaw), start))
     parameters = MotionParameters(
         flags, motion.max_speed, motion.max_yaw_rate, initial_speed=chosen.speed,
         initial_yaw_rate=chosen.yaw_rate, use_yaw_rate=motion.use_yaw_rate,
