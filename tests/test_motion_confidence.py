@@ -74,28 +74,14 @@ def test_decision_compares_moving_with_a_parked_car_on_the_ground():
     or far car's can be): the grounded static hypothesis explains the parked car as well as
     the moving one does, so it stays parked; the driving car is still called moving."""
     import dataclasses
-    import math
+
+    from driving_scene import driving_scene
 
     from vsrd.autolabel.config import MotionConfig, fast_preset
-    from vsrd.autolabel.motion import boxes_at_views
     from vsrd.autolabel.motion_decision import decide_motion
-    from vsrd.autolabel.views import TargetViews
 
-    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
-    aligned_to_view[:, 2, 3] = -10.0 * dt
-    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
-    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
-    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
-                                           torch.zeros(2), torch.tensor([False, True]), dt,
-                                           CAMERA_HEIGHT)
-    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
-                                                 INTRINSICS, IMAGE_SIZE, 0.1)
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    scene = driving_scene()
+    views, truth, size, yaw = scene.views, scene.truth, scene.size, scene.yaw
     poor_static = (truth + torch.tensor([[0.0, -0.3, -3.0], [0.0, 0.0, -3.0]]), size, yaw)
     base = fast_preset()
     chosen = {}

@@ -4,38 +4,18 @@ static fit where that fit explains the masks about as well as the free one."""
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import torch
+from driving_scene import CAMERA_HEIGHT, driving_scene
 
 from vsrd.autolabel.config import MotionConfig, fast_preset
-from vsrd.autolabel.motion import boxes_at_views, project_boxes_per_view
 from vsrd.autolabel.motion_decision import motion_start
-from vsrd.autolabel.views import TargetViews
-
-INTRINSICS = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
-IMAGE_SIZE = (640, 240)
-CAMERA_HEIGHT = 1.55
 
 
 def _views_and_truth():
-    """A camera driving at 10 m/s; one parked car, one driving ahead at 9 m/s."""
-    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
-    aligned_to_view[:, 2, 3] = -10.0 * dt
-    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
-    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
-    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
-                                           torch.zeros(2), torch.tensor([False, True]), dt,
-                                           CAMERA_HEIGHT)
-    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
-                                                 INTRINSICS, IMAGE_SIZE, 0.1)
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
-    return views, truth, size, yaw
+    """:func:`driving_scene` (masks = the boxes' own 2D boxes): views, truth, size, yaw."""
+    scene = driving_scene()
+    return scene.views, scene.truth, scene.size, scene.yaw
 
 
 def test_a_floating_static_start_is_replaced_by_the_grounded_fit_only_when_asked():

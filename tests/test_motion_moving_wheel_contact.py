@@ -4,43 +4,25 @@ only; boxes kept static keep the plain projection."""
 from __future__ import annotations
 
 import dataclasses
-import math
+import functools
 
 import torch
+from driving_scene import CAMERA_HEIGHT, IMAGE_SIZE, INTRINSICS, driving_scene
 
 from vsrd.autolabel.components import ViewBoxes, project_view_boxes
 from vsrd.autolabel.config import MotionConfig, RobustConfig, fast_preset
 from vsrd.autolabel.loop import optimise_target, project_for_masks
-from vsrd.autolabel.motion import boxes_at_views
 from vsrd.autolabel.robust import project_mask_boxes
-from vsrd.autolabel.views import TargetViews
 
-INTRINSICS = torch.tensor([[500.0, 0.0, 320.0], [0.0, 500.0, 120.0], [0.0, 0.0, 1.0]])
-IMAGE_SIZE = (640, 240)
-CAMERA_HEIGHT = 1.55
 CLEARANCE = 0.25
 
 
 def _scene():
-    """A camera driving at 10 m/s; one parked car, one driving ahead at 9 m/s. The masks' 2D
-    boxes are those of body and wheel contacts (0.25 m clearance), as a real car's mask is."""
-    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
-    aligned_to_view[:, 2, 3] = -10.0 * dt
-    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
-    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
-    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
-                                           torch.zeros(2), torch.tensor([False, True]), dt,
-                                           CAMERA_HEIGHT)
-    mask_boxes, visible = project_mask_boxes(view_centre, size, view_yaw, aligned_to_view,
-                                             INTRINSICS, IMAGE_SIZE, 0.1,
-                                             RobustConfig(ground_clearance=CLEARANCE))
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
-    return views, truth, view_centre, size, view_yaw
+    """:func:`driving_scene` whose masks' 2D boxes are those of body and wheel contacts (0.25 m
+    clearance), as a real car's mask is: views, truth, view centres, size, view yaws."""
+    scene = driving_scene(functools.partial(project_mask_boxes,
+                                            config=RobustConfig(ground_clearance=CLEARANCE)))
+    return scene.views, scene.truth, scene.view_centre, scene.size, scene.view_yaw
 
 
 def _config(clearance: float):
