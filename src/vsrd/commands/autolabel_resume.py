@@ -20,6 +20,7 @@ import json
 import shutil
 from pathlib import Path
 
+from vsrd.autolabel.config import PAPER_RESIDUAL_CUTOFF
 from vsrd.data.sequence import DataError
 
 CONFIG_FILE = "config.json"
@@ -28,8 +29,9 @@ OUTPUT_FOLDERS = ("labels", "targets")
 
 
 def _exact_enough_cutoff(value: object) -> bool:
-    """A residual soft-min cutoff that changes the scene SDF by float round-off only."""
-    return value is None or (isinstance(value, (int, float)) and value >= 20)
+    """A residual soft-min cutoff that changes the scene SDF by float round-off only: none, or
+    at least ``paper``'s (:data:`~vsrd.autolabel.config.PAPER_RESIDUAL_CUTOFF`)."""
+    return value is None or (isinstance(value, (int, float)) and value >= PAPER_RESIDUAL_CUTOFF)
 
 
 RESULT_NEUTRAL = {
