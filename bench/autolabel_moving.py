@@ -95,6 +95,14 @@ ROWS = {
     "motion-no-moving-wheel-contact": lambda: _with_motion(moving_ground_clearance=0.0),
     "motion-moving-wheel-contact-grounded-start-float-0.1": lambda: _with_motion(
         grounded_static_start=1.1, grounded_static_start_float=0.1),
+    "motion-curvature-0.2": lambda: _with_motion(max_curvature=0.2),
+    "motion-curvature-0.2-no-saturation": lambda: _with_motion(max_curvature=0.2,
+                                                               saturated_yaw_rate=0.0),
+    "motion-grounded-decision": lambda: _with_motion(decision_static="grounded"),
+    "motion-grounded-decision-curvature-0.2": lambda: _with_motion(decision_static="grounded",
+                                                                   max_curvature=0.2),
+    "motion-grounded-decision-no-yaw-rate": lambda: _with_motion(decision_static="grounded",
+                                                                 use_yaw_rate=False),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with

@@ -482,6 +482,12 @@ class MotionConfig:
     """Bound of the speed along the heading (m/s): ``v = max_speed tanh(raw)``."""
     max_yaw_rate: float = 0.6
     """Bound of the yaw rate (rad/s): ``omega = max_yaw_rate tanh(raw)``."""
+    max_curvature: float = 0.0
+    """Bound of the turn's curvature (1/m; the inverse of the smallest turning radius), 0: off.
+    When on, the turn is fitted as a curvature, ``omega = v max_curvature tanh(raw)``
+    (:class:`~vsrd.autolabel.motion.MotionParameters`): a car cannot turn in place, so a parked
+    car's fit cannot spin at zero speed, and ``max_yaw_rate`` no longer bounds the yaw rate (a
+    car turning at 0.63 rad/s and 4.6 m/s has a curvature of 0.14 1/m, a 7.3 m radius)."""
     min_speed: float = 1.0
     """A box is moving only if its fitted speed exceeds this (m/s)."""
     saturated_yaw_rate: float = 0.8
@@ -515,6 +521,14 @@ class MotionConfig:
     held at zero) and compares the moving hypothesis with the better static one, so a box is
     called moving for moving, not for the ground plane (False: against the initialiser's free
     static fit only)."""
+    decision_static: Literal["best", "grounded"] = "best"
+    """With ``grounded_static``: which static fit the moving hypothesis must beat. best: the
+    lower-loss of the initialiser's free fit and the grounded fit. grounded: the grounded fit
+    only, so both hypotheses rest on the ground and differ only by moving; a free static fit
+    of a moving car can trade its motion for a wrong depth and size (an oncoming car fitted
+    nearer and smaller, floating above the road) and explain the masks nearly as well as the
+    moving fit, which keeps a slow oncoming car static. Boxes kept static still start from the
+    free fit (unless ``grounded_static_start``)."""
     grounded_static_start: float = 0.0
     """With ``grounded_static``: a box kept static starts the loop from the grounded static fit
     (resting on the ground plane) instead of the initialiser's free one where the grounded fit's

@@ -106,7 +106,11 @@ class MotionParameters(nn.Module):
 
     Decoding: ``v = max_speed tanh(raw_speed)``, ``omega = max_yaw_rate tanh(raw_yaw_rate)``,
     both multiplied by the ``moving`` flags (a buffer): static boxes never move, whatever the
-    optimiser does. Parameters: ``speed``, ``yaw_rate``.
+    optimiser does. With ``max_curvature`` > 0 (1/m) the turn is a curvature instead, ``omega =
+    v max_curvature tanh(raw_yaw_rate)``: a car cannot turn in place, its yaw rate is bounded by
+    its speed over its smallest turning radius (``1 / max_curvature``) and ``max_yaw_rate`` is
+    not used. Parameters: ``speed``, ``yaw_rate`` (raw; the raw curvature with
+    ``max_curvature``).
     """
 
     moving: Tensor
@@ -120,10 +124,13 @@ class MotionParameters(nn.Module):
         initial_yaw_rate: Float[Tensor, " N"] | None = None,
         use_yaw_rate: bool = True,
         camera_height: float = 1.55,
+        max_curvature: float = 0.0,
     ) -> None:
         super().__init__()
         count = moving.shape[0]
         self.max_speed, self.max_yaw_rate, self.use_yaw_rate = max_speed, max_yaw_rate, use_yaw_rate
+        self.max_curvature = max_curvature
+        """Smallest turning radius's inverse (1/m); 0: the yaw rate is bounded by itself."""
         self.camera_height = camera_height
         """Moving boxes rest on the ground this far below the camera (metres)."""
         self.register_buffer("moving", moving.clone())
@@ -134,13 +141,27 @@ class MotionParameters(nn.Module):
             return torch.atanh((value.detach().float() / bound).clamp(-0.999, 0.999))
 
         self.speed = nn.Parameter(raw(initial_speed, max_speed))
-        self.yaw_rate = nn.Parameter(raw(initial_yaw_rate, max_yaw_rate))
+        if max_curvature > 0:
+            curvature = None
+            if initial_yaw_rate is not None:
+                speed = initial_speed if initial_speed is not None else torch.zeros(count)
+                speed = speed.detach().float()
+                safe = torch.where(speed.abs() > 1e-6, speed, torch.ones_like(speed))
+                curvature = torch.where(speed.abs() > 1e-6,
+                                        initial_yaw_rate.detach().float() / safe,
+                                        torch.zeros_like(speed))
+            self.yaw_rate = nn.Parameter(raw(curvature, max_curvature))
+        else:
+            self.yaw_rate = nn.Parameter(raw(initial_yaw_rate, max_yaw_rate))
 
     def decode(self) -> tuple[Float[Tensor, " N"], Float[Tensor, " N"]]:
         """``(speed m/s, yaw rate rad/s)``; zero for static boxes."""
         flags = self.moving.to(self.speed.dtype)
         speed = self.max_speed * torch.tanh(self.speed) * flags
-        yaw_rate = self.max_yaw_rate * torch.tanh(self.yaw_rate) * flags
+        if self.max_curvature > 0:
+            yaw_rate = speed * (self.max_curvature * torch.tanh(self.yaw_rate))
+        else:
+            yaw_rate = self.max_yaw_rate * torch.tanh(self.yaw_rate) * flags
         if not self.use_yaw_rate:
             yaw_rate = yaw_rate * 0.0
         return speed, yaw_rate

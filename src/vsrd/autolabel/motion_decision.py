@@ -82,7 +82,9 @@ def select_moving(
     min_loss_gain``) and its speed exceeds ``min_speed``; with ``yaw_rate`` (rad/s) and
     ``config.saturated_yaw_rate`` > 0, not where ``|yaw_rate|`` reaches that share of
     ``max_yaw_rate`` (the fit turns the box as fast as the model lets it: see
-    :class:`~vsrd.autolabel.config.MotionConfig`).
+    :class:`~vsrd.autolabel.config.MotionConfig`), or with ``config.max_curvature`` > 0, where
+    the curvature ``|yaw_rate| / |speed|`` reaches that share of ``max_curvature`` (the
+    tightest turn the model lets a car make).
 
     Example:
         >>> select_moving(torch.tensor([4.0, 4.0, 4.0, 1.0]), torch.tensor([1.0, 3.9, 1.0, 0.2]),
@@ -94,7 +96,11 @@ def select_moving(
     )
     flags = clearly_better & (speed.abs() > config.min_speed)
     if yaw_rate is not None and config.saturated_yaw_rate > 0:
-        flags = flags & (yaw_rate.abs() < config.saturated_yaw_rate * config.max_yaw_rate)
+        if config.max_curvature > 0:
+            curvature = yaw_rate.abs() / speed.abs().clamp(min=1e-6)
+            flags = flags & (curvature < config.saturated_yaw_rate * config.max_curvature)
+        else:
+            flags = flags & (yaw_rate.abs() < config.saturated_yaw_rate * config.max_yaw_rate)
     return flags
 
 
@@ -184,7 +190,7 @@ def fit_ground_hypotheses(
     ).to(centre.device)
     motion = MotionParameters(
         torch.ones(count, dtype=torch.bool), config.max_speed, config.max_yaw_rate,
-        use_yaw_rate=config.use_yaw_rate,
+        use_yaw_rate=config.use_yaw_rate, max_curvature=config.max_curvature,
     ).to(centre.device)
     free = ~torch.tensor(held, dtype=torch.bool, device=centre.device)
     allowed = free.repeat_interleave(num_boxes).repeat(hypotheses).to(centre.dtype)
@@ -340,7 +346,8 @@ def decide_motion(
             grounded = (held_loss <= motion.grounded_static_start * static_loss) & floats
             static = tuple(per_box_where(grounded, g, s.to(g.dtype))
                            for g, s in zip(fits[1][:3], static))
-        static_loss = torch.minimum(static_loss, held_loss)
+        static_loss = (held_loss if motion.decision_static == "grounded"
+                       else torch.minimum(static_loss, held_loss))
     eligible = (~cut_by_image_border(views.mask_boxes[0], views.image_size)
                 if motion.static_when_cut else None)
     chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion, eligible)
@@ -380,6 +387,6 @@ def motion_start(
     parameters = MotionParameters(
         flags, motion.max_speed, motion.max_yaw_rate, initial_speed=chosen.speed,
         initial_yaw_rate=chosen.yaw_rate, use_yaw_rate=motion.use_yaw_rate,
-        camera_height=motion.camera_height,
+        camera_height=motion.camera_height, max_curvature=motion.max_curvature,
     )
     return tuple(value.detach() for value in new_start), parameters
