@@ -103,6 +103,10 @@ ROWS = {
                                                                    max_curvature=0.2),
     "motion-grounded-decision-no-yaw-rate": lambda: _with_motion(decision_static="grounded",
                                                                  use_yaw_rate=False),
+    "motion-grounded-decision-turn-gain-1": lambda: _with_motion(decision_static="grounded",
+                                                                 turn_min_gain=1.0),
+    "motion-grounded-decision-float-0.25-turn-gain-1": lambda: _with_motion(
+        decision_static="grounded", grounded_decision_float=0.25, turn_min_gain=1.0),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with

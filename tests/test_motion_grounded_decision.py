@@ -61,3 +61,20 @@ def test_the_slow_oncoming_car_is_moving_against_the_grounded_static_fit():
     assert float(grounded.speed[1]) == 0.0
     # The same moving fit in both (only the static side of the comparison changed).
     torch.testing.assert_close(grounded.moving_loss, best.moving_loss)
+
+
+def test_the_float_gate_compares_only_floating_free_fits_with_the_grounded_one():
+    """``grounded_decision_float``: the van's free fit floats ``above`` metres over the road; a
+    gate below that keeps the grounded comparison (moving), one above it the better of both
+    (static, as ``"best"``)."""
+    best = _decide("best")
+    above = CAMERA_HEIGHT - float(best.centre[0, 1] + best.size[0, 1] / 2)
+    assert above > 0.1
+    views, start = _slow_oncoming_scene()
+    for gate, moving in ((above / 2, True), (above + 0.5, False)):
+        torch.manual_seed(0)
+        config = dataclasses.replace(fast_preset(), motion=MotionConfig(
+            camera_height=CAMERA_HEIGHT, decision_static="grounded",
+            grounded_decision_float=gate))
+        chosen = decide_motion(start, views, config, start_is_static_fit=False)
+        assert chosen.moving.tolist() == [moving, False]

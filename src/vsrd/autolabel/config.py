@@ -529,6 +529,20 @@ class MotionConfig:
     nearer and smaller, floating above the road) and explain the masks nearly as well as the
     moving fit, which keeps a slow oncoming car static. Boxes kept static still start from the
     free fit (unless ``grounded_static_start``)."""
+    grounded_decision_float: float = 0.0
+    """With ``decision_static="grounded"``: only boxes whose free static fit's bottom floats
+    more than this (metres) above the ground plane are compared with the grounded fit alone;
+    the others with the better of both, as ``"best"`` (0: every box against the grounded fit).
+    Measured: the slow oncoming car's free fits float 0.27-0.38 m above the road, the demo
+    scene's parked car 0.16-0.19 m (and parked cars of the bench up to 0.48 m)."""
+    turn_min_gain: float = 0.0
+    """A moving box keeps a free yaw rate in the loop only where the decision's turning fit
+    explains the mask boxes more than this much better (projection-loss units) than the same
+    fit driving straight (a third copy in the decision's batched fit, yaw rate held at 0); the
+    others drive straight from that straight fit (yaw rate fixed at 0). 0: off, every moving box
+    turns freely. The static-or-moving decision is the turning fit's either way. A free yaw rate
+    can buy a small gain by bending a straight car's path around a mask cut by an occluder,
+    which turns its heading."""
     grounded_static_start: float = 0.0
     """With ``grounded_static``: a box kept static starts the loop from the grounded static fit
     (resting on the ground plane) instead of the initialiser's free one where the grounded fit's

@@ -106,7 +106,8 @@ class MotionParameters(nn.Module):
 
     Decoding: ``v = max_speed tanh(raw_speed)``, ``omega = max_yaw_rate tanh(raw_yaw_rate)``,
     both multiplied by the ``moving`` flags (a buffer): static boxes never move, whatever the
-    optimiser does. With ``max_curvature`` > 0 (1/m) the turn is a curvature instead, ``omega =
+    optimiser does; the yaw rate is also multiplied by the ``turning`` flags (a buffer, all
+    True unless given): a box not turning drives straight. With ``max_curvature`` > 0 (1/m) the turn is a curvature instead, ``omega =
     v max_curvature tanh(raw_yaw_rate)``: a car cannot turn in place, its yaw rate is bounded by
     its speed over its smallest turning radius (``1 / max_curvature``) and ``max_yaw_rate`` is
     not used. Parameters: ``speed``, ``yaw_rate`` (raw; the raw curvature with
@@ -114,6 +115,7 @@ class MotionParameters(nn.Module):
     """
 
     moving: Tensor
+    turning: Tensor
 
     def __init__(
         self,
@@ -125,6 +127,7 @@ class MotionParameters(nn.Module):
         use_yaw_rate: bool = True,
         camera_height: float = 1.55,
         max_curvature: float = 0.0,
+        turning: Bool[Tensor, " N"] | None = None,
     ) -> None:
         super().__init__()
         count = moving.shape[0]
@@ -134,6 +137,8 @@ class MotionParameters(nn.Module):
         self.camera_height = camera_height
         """Moving boxes rest on the ground this far below the camera (metres)."""
         self.register_buffer("moving", moving.clone())
+        self.register_buffer("turning", torch.ones_like(moving) if turning is None
+                             else turning.to(moving.device, torch.bool).clone())
 
         def raw(value: Tensor | None, bound: float) -> Tensor:
             if value is None:
@@ -162,6 +167,7 @@ class MotionParameters(nn.Module):
             yaw_rate = speed * (self.max_curvature * torch.tanh(self.yaw_rate))
         else:
             yaw_rate = self.max_yaw_rate * torch.tanh(self.yaw_rate) * flags
+        yaw_rate = yaw_rate * self.turning.to(yaw_rate.dtype)
         if not self.use_yaw_rate:
             yaw_rate = yaw_rate * 0.0
         return speed, yaw_rate

@@ -48,6 +48,9 @@ class MotionStart:
         static_loss, moving_loss: per-box projection loss of each hypothesis (pixels-ish).
         grounded: static boxes whose static hypothesis is the grounded static fit
             (``MotionConfig.grounded_static_start``), not the initialiser's.
+        turning: boxes whose yaw rate is free in the loop (None: all); a moving box not
+            turning drives straight from the decision's straight fit
+            (``MotionConfig.turn_min_gain``).
     """
 
     centre: Tensor
@@ -59,6 +62,7 @@ class MotionStart:
     static_loss: Tensor
     moving_loss: Tensor
     grounded: Tensor | None = None
+    turning: Tensor | None = None
 
 
 def per_box_where(flags: Bool[Tensor, " N"], chosen: Tensor, other: Tensor) -> Tensor:
@@ -162,6 +166,7 @@ def fit_ground_hypotheses(
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
     project=project_boxes_per_view,
+    straight: tuple[bool, ...] | None = None,
 ) -> list[tuple[Tensor, Tensor, Tensor, Tensor, Tensor, Float[Tensor, " N"]]]:
     """:func:`fit_moving_hypothesis` of several copies of the boxes in one batched Adam run:
     copy ``g`` moves freely, or, where ``held[g]``, has its speed and yaw rate held at zero: a
@@ -171,6 +176,8 @@ def fit_ground_hypotheses(
     (truncated, far, occluded) is not called moving for the ground plane's sake. The per-box
     losses are summed, so
     every copy's fit is the one a run of its own gives; one run costs about what one copy costs.
+    ``straight[g]`` (default all False): copy ``g`` moves with its yaw rate held at zero (a car
+    driving straight; ``MotionConfig.turn_min_gain``).
 
     Returns:
         per copy, ``(centre, size, yaw, speed, yaw_rate, loss)`` as :func:`fit_moving_hypothesis`.
@@ -194,6 +201,9 @@ def fit_ground_hypotheses(
     ).to(centre.device)
     free = ~torch.tensor(held, dtype=torch.bool, device=centre.device)
     allowed = free.repeat_interleave(num_boxes).repeat(hypotheses).to(centre.dtype)
+    turns = free & ~torch.tensor(straight or (False,) * copies, dtype=torch.bool,
+                                 device=centre.device)
+    allowed_turn = turns.repeat_interleave(num_boxes).repeat(hypotheses).to(centre.dtype)
     optimizer = torch.optim.Adam([*boxes.parameters(), *motion.parameters()], lr=config.search_lr)
     targets = mask_boxes.repeat(1, copies * hypotheses, 1)
     visible = mask_visible.repeat(1, copies * hypotheses)
@@ -202,7 +212,7 @@ def fit_ground_hypotheses(
     def decoded() -> tuple[Tensor, ...]:
         box_centre, box_size, box_yaw = boxes.decode()
         speed, yaw_rate = motion.decode()
-        speed, yaw_rate = speed * allowed, yaw_rate * allowed
+        speed, yaw_rate = speed * allowed, yaw_rate * allowed_turn
         view_centre, view_yaw = boxes_at_views(
             box_centre, box_size, box_yaw, speed, yaw_rate, moving, dt, config.camera_height
         )
@@ -330,14 +340,20 @@ def decide_motion(
             config=init, **static_projection,
         )
     static_loss = static_projection_loss(*static, *geometry, **static_projection)
-    # The moving fit and, with grounded_static, the same fit held parked: one batched run.
+    # The moving fit and, with grounded_static, the same fit held parked, and with
+    # turn_min_gain, driving straight: one batched run.
+    held = (False, True) if motion.grounded_static else (False,)
+    straight = (False,) * len(held) + ((True,) if motion.turn_min_gain > 0 else ())
+    held = held + (False,) * (len(straight) - len(held))
     fits = fit_ground_hypotheses(
         *single, *geometry, views.timestamps.to(dtype), config.boxes.location_range,
-        config.boxes.half_size_range, (False, True) if motion.grounded_static else (False,),
-        config=motion, **moving_projection,
+        config.boxes.half_size_range, held, config=motion, straight=straight,
+        **moving_projection,
     )
     *moving, moving_loss = fits[0]
     grounded = torch.zeros_like(moving_loss, dtype=torch.bool)
+    # How far the free static fit's bottom floats above the ground plane (metres, > 0: above).
+    free_above = motion.camera_height - (static[0][:, 1] + static[1][:, 1] / 2)
     if motion.grounded_static:
         held_loss = fits[1][-1]
         if motion.grounded_static_start > 0:
@@ -346,12 +362,30 @@ def decide_motion(
             grounded = (held_loss <= motion.grounded_static_start * static_loss) & floats
             static = tuple(per_box_where(grounded, g, s.to(g.dtype))
                            for g, s in zip(fits[1][:3], static))
-        static_loss = (held_loss if motion.decision_static == "grounded"
-                       else torch.minimum(static_loss, held_loss))
+        best = torch.minimum(static_loss, held_loss)
+        if motion.decision_static == "grounded":
+            against_held = (free_above.to(held_loss.dtype) > motion.grounded_decision_float
+                            if motion.grounded_decision_float > 0
+                            else torch.ones_like(held_loss, dtype=torch.bool))
+            static_loss = torch.where(against_held, held_loss, best)
+        else:
+            static_loss = best
     eligible = (~cut_by_image_border(views.mask_boxes[0], views.image_size)
                 if motion.static_when_cut else None)
     chosen = choose_motion(static, static_loss, tuple(moving), moving_loss, motion, eligible)
     chosen.grounded = grounded & ~chosen.moving
+    if motion.turn_min_gain > 0:
+        # The decision is the turning fit's; a moving box whose turn does not pay drives
+        # straight from the straight fit.
+        *straight_fit, straight_loss = fits[-1]
+        turning = straight_loss - moving_loss > motion.turn_min_gain
+        swap = chosen.moving & ~turning
+        chosen.centre = per_box_where(swap, straight_fit[0], chosen.centre)
+        chosen.size = per_box_where(swap, straight_fit[1], chosen.size)
+        chosen.yaw = per_box_where(swap, straight_fit[2], chosen.yaw)
+        chosen.speed = torch.where(swap, straight_fit[3], chosen.speed)
+        chosen.yaw_rate = torch.where(swap, torch.zeros_like(chosen.yaw_rate), chosen.yaw_rate)
+        chosen.turning = ~swap
     return chosen
 
 
@@ -388,5 +422,6 @@ def motion_start(
         flags, motion.max_speed, motion.max_yaw_rate, initial_speed=chosen.speed,
         initial_yaw_rate=chosen.yaw_rate, use_yaw_rate=motion.use_yaw_rate,
         camera_height=motion.camera_height, max_curvature=motion.max_curvature,
+        turning=chosen.turning,
     )
     return tuple(value.detach() for value in new_start), parameters
