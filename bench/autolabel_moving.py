@@ -60,6 +60,13 @@ def _with_motion(**changes) -> AutolabelConfig:
     return dataclasses.replace(base, motion=dataclasses.replace(base.motion, **changes))
 
 
+def _round5(**changes) -> AutolabelConfig:
+    """``fast`` as before round 6 (the decision against the better static fit, every moving
+    box turning) with its motion settings changed: the base of round 6's rows."""
+    return _with_motion(**{"decision_static": "best", "grounded_decision_float": 0.0,
+                           "turn_min_gain": 0.0, **changes})
+
+
 def _wheel_contact(config: AutolabelConfig) -> AutolabelConfig:
     """The masks' bottoms are wheel contacts: 0.25 m ground clearance + under-body fill
     (``RobustConfig``, as the robust preset has them), for every box."""
@@ -95,26 +102,31 @@ ROWS = {
     "motion-no-moving-wheel-contact": lambda: _with_motion(moving_ground_clearance=0.0),
     "motion-moving-wheel-contact-grounded-start-float-0.1": lambda: _with_motion(
         grounded_static_start=1.1, grounded_static_start_float=0.1),
-    "motion-curvature-0.2": lambda: _with_motion(max_curvature=0.2),
-    "motion-curvature-0.2-no-saturation": lambda: _with_motion(max_curvature=0.2,
-                                                               saturated_yaw_rate=0.0),
-    "motion-grounded-decision": lambda: _with_motion(decision_static="grounded"),
-    "motion-grounded-decision-curvature-0.2": lambda: _with_motion(decision_static="grounded",
-                                                                   max_curvature=0.2),
-    "motion-grounded-decision-no-yaw-rate": lambda: _with_motion(decision_static="grounded",
-                                                                 use_yaw_rate=False),
-    "motion-grounded-decision-turn-gain-1": lambda: _with_motion(decision_static="grounded",
-                                                                 turn_min_gain=1.0),
-    "motion-grounded-decision-float-0.25-turn-gain-1": lambda: _with_motion(
+    "motion-curvature-0.2": lambda: _round5(max_curvature=0.2),
+    "motion-curvature-0.2-no-saturation": lambda: _round5(max_curvature=0.2,
+                                                          saturated_yaw_rate=0.0),
+    "motion-grounded-decision": lambda: _round5(decision_static="grounded"),
+    "motion-grounded-decision-curvature-0.2": lambda: _round5(decision_static="grounded",
+                                                              max_curvature=0.2),
+    "motion-grounded-decision-no-yaw-rate": lambda: _round5(decision_static="grounded",
+                                                            use_yaw_rate=False),
+    "motion-grounded-decision-turn-gain-1": lambda: _round5(decision_static="grounded",
+                                                            turn_min_gain=1.0),
+    "motion-grounded-decision-float-0.25-turn-gain-1": lambda: _round5(
         decision_static="grounded", grounded_decision_float=0.25, turn_min_gain=1.0),
+    "motion-round-5": lambda: _round5(),
 }
 """The rows: ``static`` = the static-world model (``fast`` without motion); ``motion`` = the
 default motion model (``MotionConfig()``, as ``fast`` runs it; since 2026-12-18 with
 ``saturated_yaw_rate=0.8``, so ``motion`` and ``motion-saturated-yaw-rate-0.8`` are the same and
 ``motion-no-saturated-yaw-rate`` is ``fast`` before); since round 5 (2026-12-18) ``fast`` also has
 ``moving_ground_clearance=0.25``, so ``motion`` and ``motion-moving-wheel-contact-0.25`` are the
-same and ``motion-no-moving-wheel-contact`` is ``fast`` before round 5; the others change one
-design choice of it (rows of earlier rounds ran without the moving clearance)."""
+same and ``motion-no-moving-wheel-contact`` is ``fast`` before round 5; since round 6
+(2026-12-18) ``fast`` also has ``decision_static="grounded"``, ``grounded_decision_float=0.25``
+and ``turn_min_gain=1.0``, so ``motion`` and ``motion-grounded-decision-float-0.25-turn-gain-1``
+are the same and ``motion-round-5`` is ``fast`` before round 6 (round 6's ``motion-grounded-*``
+and ``motion-curvature-*`` rows change the named settings of ``fast`` before round 6); the others change one design choice of it (rows of earlier
+rounds ran without the moving clearance)."""
 
 
 def box7(obj: KittiObject) -> np.ndarray:

@@ -423,7 +423,10 @@ def fast_preset() -> AutolabelConfig:
     usually stopped earlier by the motion test; no residual distance field (it shapes the
     silhouette, not the box, and costs about 3x per step); moving cars by the motion model
     (:class:`MotionConfig`, bench/autolabel_moving.md, with wheel contacts for the boxes it
-    calls moving: ``moving_ground_clearance=0.25``; ``config.motion:none`` for the static
+    calls moving: ``moving_ground_clearance=0.25``; since round 6 the moving fit must beat the
+    grounded static fit where the free static fit floats over 0.25 m above the road
+    (``decision_static="grounded"``, ``grounded_decision_float=0.25``) and a moving box turns
+    only where turning gains over 1.0 (``turn_min_gain=1.0``); ``config.motion:none`` for the static
     world); the view-consistency confidence (ranks labels by their error better than the
     paper's group IoU on exact and noisy data, boxes unchanged: bench/autolabel_robust.md,
     docs/decisions.md)."""
@@ -434,8 +437,11 @@ def fast_preset() -> AutolabelConfig:
         losses=LossConfig(use_residual=False),
         optim=OptimConfig(steps=500, warmup_steps=500, log_every=25),
         fast=FastConfig(),
-        # Wheel contacts for moving boxes (round 5, docs/decisions.md "Moving cars").
-        motion=MotionConfig(moving_ground_clearance=0.25),
+        # Wheel contacts for moving boxes (round 5); the decision against the grounded static
+        # fit where the free one floats, a turn only where it pays (round 6; docs/decisions.md
+        # "Moving cars").
+        motion=MotionConfig(moving_ground_clearance=0.25, decision_static="grounded",
+                            grounded_decision_float=0.25, turn_min_gain=1.0),
         robust=RobustConfig(confidence="view-consistency"),
     )
 
