@@ -78,3 +78,14 @@ def test_the_float_gate_compares_only_floating_free_fits_with_the_grounded_one()
             grounded_decision_float=gate))
         chosen = decide_motion(start, views, config, start_is_static_fit=False)
         assert chosen.moving.tolist() == [moving, False]
+
+
+def test_fast_has_the_round_6_decision_and_paper_plus_motion_keeps_the_class_defaults():
+    from vsrd.autolabel.config import paper_preset
+
+    motion = fast_preset().motion
+    assert (motion.decision_static, motion.grounded_decision_float, motion.turn_min_gain) == (
+        "grounded", 0.25, 1.0)
+    paper = paper_preset().with_motion(True).motion
+    assert (paper.decision_static, paper.grounded_decision_float, paper.turn_min_gain,
+            paper.max_curvature) == ("best", 0.0, 0.0, 0.0)

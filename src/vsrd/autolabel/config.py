@@ -504,7 +504,8 @@ class MotionConfig:
     car's travel; the moving cars of ``bench/autolabel_moving.py`` called moving with a usable
     box turn at most 0.31 rad/s (docs/decisions.md, "Moving cars"). On in ``fast`` (the motion
     model's default) since 2026-12-18. The threshold scales with ``max_yaw_rate``: a real turn
-    fitted at the bound is held static too."""
+    fitted at the bound is held static too. With ``max_curvature`` > 0 the share applies to the
+    curvature ``|omega| / |v|`` against ``max_curvature`` instead."""
     static_when_cut: bool = False
     """A box whose mask in the target view is cut by the image border stays static (its cut 2D
     boxes change as the camera moves past, which a moving hypothesis can mimic)."""
