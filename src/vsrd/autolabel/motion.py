@@ -107,11 +107,11 @@ class MotionParameters(nn.Module):
     Decoding: ``v = max_speed tanh(raw_speed)``, ``omega = max_yaw_rate tanh(raw_yaw_rate)``,
     both multiplied by the ``moving`` flags (a buffer): static boxes never move, whatever the
     optimiser does; the yaw rate is also multiplied by the ``turning`` flags (a buffer, all
-    True unless given): a box not turning drives straight. With ``max_curvature`` > 0 (1/m) the turn is a curvature instead, ``omega =
-    v max_curvature tanh(raw_yaw_rate)``: a car cannot turn in place, its yaw rate is bounded by
-    its speed over its smallest turning radius (``1 / max_curvature``) and ``max_yaw_rate`` is
-    not used. Parameters: ``speed``, ``yaw_rate`` (raw; the raw curvature with
-    ``max_curvature``).
+    True unless given): a box not turning drives straight. With ``max_curvature`` > 0 (1/m) the
+    turn is a curvature instead, ``omega = v max_curvature tanh(raw_yaw_rate)``: a car cannot
+    turn in place, its yaw rate is bounded by its speed over its smallest turning radius
+    (``1 / max_curvature``) and ``max_yaw_rate`` is not used. Parameters: ``speed``,
+    ``yaw_rate`` (raw; the raw curvature with ``max_curvature``).
     """
 
     moving: Tensor
