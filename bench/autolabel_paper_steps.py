@@ -20,6 +20,7 @@ field and eikonal term on; learning rates at their start values). The first step
 from __future__ import annotations
 
 import argparse
+import itertools
 import dataclasses
 import json
 import os
@@ -41,7 +42,7 @@ from vsrd.autolabel.config import paper_preset  # noqa: E402
 
 
 def run(views, cars: int, at: int, steps: int, cutoff: float | None,
-        ray_chunk: int | None = None) -> dict:
+        ray_chunk: int | None = None, chunk_threads: int | None = 1) -> dict:
     """``1 + steps`` paper steps from the schedule of step ``at``; per-step seconds and losses."""
     centres, yaws = car_boxes(cars)
     start = (torch.tensor(centres + np.array([0.2, 0.0, 0.0]), dtype=torch.float32),
@@ -50,7 +51,7 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     base = paper_preset()
     config = dataclasses.replace(
         base, render=dataclasses.replace(base.render, residual_softmin_cutoff=cutoff,
-                                         ray_chunk=ray_chunk),
+                                         ray_chunk=ray_chunk, chunk_threads=chunk_threads),
         optim=dataclasses.replace(base.optim, log_every=1))
     wall, cpu, faults = [], [], []
 
@@ -74,7 +75,8 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     finally:
         loop.step_schedule = schedule
     wall_steps, cpu_steps = np.diff(wall)[1:], np.diff(cpu)[1:]
-    return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "steps": len(wall_steps),
+    return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "chunk_threads": chunk_threads,
+            "steps": len(wall_steps),
             "wall_s_per_step": float(wall_steps.mean()), "cpu_s_per_step": float(cpu_steps.mean()),
             # minor page faults: fresh memory pages the step touched (large tensors are mapped
             # and returned to the system on every allocation)
@@ -94,6 +96,8 @@ def main() -> None:
     parser.add_argument("--cutoffs", nargs="+", default=["none", "20"])
     parser.add_argument("--ray-chunks", nargs="+", default=["none"],
                         help="render.ray_chunk values to compare (none = all rays at once)")
+    parser.add_argument("--chunk-threads", nargs="+", default=["1"],
+                        help="render.chunk_threads values to compare (auto = the --threads)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=Path("/tmp/vsrd-paper-steps.json"))
     args = parser.parse_args()
@@ -102,25 +106,30 @@ def main() -> None:
     rows = []
     for at in args.at:
         for text in args.cutoffs:
-            for chunk_text in args.ray_chunks:
+            for chunk_text, threads_text in itertools.product(args.ray_chunks,
+                                                              args.chunk_threads):
                 cutoff = None if text == "none" else float(text)
                 chunk = None if chunk_text == "none" else int(chunk_text)
-                row = run(views, args.cars, at, args.steps, cutoff, chunk)
+                chunk_threads = None if threads_text == "auto" else int(threads_text)
+                row = run(views, args.cars, at, args.steps, cutoff, chunk, chunk_threads)
                 rows.append(row)
-                print(f"step {at}+, cutoff {text}, ray chunk {chunk_text}: "
+                print(f"step {at}+, cutoff {text}, ray chunk {chunk_text}, "
+                      f"chunk threads {threads_text}: "
                       f"{row['wall_s_per_step']:.2f} s wall, "
                       f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
                       f"{row['page_faults_per_step']:.0f} page faults per step, "
                       f"load {row['load_average']:.1f}", flush=True)
         exact = next((r for r in rows if r["at"] == at and r["cutoff"] is None
                       and r["ray_chunk"] is None), None)
+        # without a one-pass row, the first row of this step compares with the others
+        exact = exact or next(r for r in rows if r["at"] == at)
         for row in rows:
             if exact is not None and row["at"] == at and row is not exact:
                 diff = max(abs(a - b) / abs(b) for a, b in zip(row["losses"], exact["losses"]))
                 row["max_relative_loss_difference"] = diff
-                print(f"  cutoff {row['cutoff']}, ray chunk {row['ray_chunk']}: losses of all "
-                      f"steps within {diff:.1e} "
-                      f"(relative) of the exact run's")
+                print(f"  cutoff {row['cutoff']}, ray chunk {row['ray_chunk']}, chunk threads "
+                      f"{row['chunk_threads']}: losses of all steps within {diff:.1e} "
+                      f"(relative) of the first row's")
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "cars": args.cars, "views": args.views, "threads": args.threads,
               "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,

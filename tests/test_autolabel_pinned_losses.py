@@ -11,6 +11,7 @@ small scene.
 from __future__ import annotations
 
 import dataclasses
+import threading
 
 import numpy as np
 import pytest
@@ -120,6 +121,42 @@ def test_paper_losses_are_pinned_in_ray_chunks(box_target):
                                rtol=2e-4, atol=1e-6)
 
 
+def test_chunks_on_two_threads_give_the_pinned_losses_deterministically(box_target,
+                                                                      monkeypatch):
+    """``render.chunk_threads=2``: the 4 chunks rendered two at a time on two threads give the
+    pinned losses, the boxes of one thread to round-off, the same numbers bit for bit when run
+    again, and leave the process's intra-op threads as they were."""
+    from vsrd.autolabel import chunk_threads, loop, scene
+
+    thread_names = set()
+
+    def spying(work, items, workers):
+        def named(group):
+            thread_names.add(threading.current_thread().name)
+            return work(group)
+        return chunk_threads.map_in_threads(named, items, workers)
+
+    monkeypatch.setattr(loop, "map_in_threads", spying)
+    monkeypatch.setattr(scene, "map_in_threads", spying)
+    views, small = box_target
+    config = _on_small_scene(paper_preset(), small)
+    render = dataclasses.replace(config.render, ray_chunk=16)
+    one = dataclasses.replace(config, render=render)
+    two = dataclasses.replace(config, render=dataclasses.replace(render, chunk_threads=2))
+    first, again, sequential = (optimise_target(views, two), optimise_target(views, two),
+                                optimise_target(views, one))
+    assert torch.get_num_threads() == 1
+    assert len({name for name in thread_names if name.startswith("vsrd-chunks")}) == 2
+    torch.testing.assert_close(torch.tensor(_losses(first), dtype=torch.float64),
+                               torch.tensor(PAPER_TOTALS, dtype=torch.float64),
+                               rtol=2e-4, atol=1e-6)
+    assert _losses(again) == _losses(first)
+    for name in ("centre", "size", "yaw"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
+        np.testing.assert_allclose(getattr(first, name), getattr(sequential, name),
+                                   rtol=0, atol=1e-5)
+
+
 @pytest.mark.parametrize("weighting", ["none", "cauchy"])
 def test_ray_chunks_give_the_boxes_of_one_pass_with_motion(box_target, weighting):
     """Moving boxes (per-ray poses share the boxes' graph with the projection loss) and robust
@@ -129,8 +166,12 @@ def test_ray_chunks_give_the_boxes_of_one_pass_with_motion(box_target, weighting
     base = dataclasses.replace(base, robust=dataclasses.replace(base.robust,
                                                                 view_weighting=weighting))
     chunked = dataclasses.replace(base, render=dataclasses.replace(base.render, ray_chunk=24))
-    one, split = optimise_target(views, base), optimise_target(views, chunked)
-    torch.testing.assert_close(torch.tensor(_losses(split)), torch.tensor(_losses(one)),
-                               rtol=1e-4, atol=1e-6)
-    for name in ("centre", "size", "yaw"):
-        np.testing.assert_allclose(getattr(split, name), getattr(one, name), rtol=0, atol=1e-4)
+    threaded = dataclasses.replace(chunked, render=dataclasses.replace(chunked.render,
+                                                                       chunk_threads=2))
+    one = optimise_target(views, base)
+    for split in (optimise_target(views, chunked), optimise_target(views, threaded)):
+        torch.testing.assert_close(torch.tensor(_losses(split)), torch.tensor(_losses(one)),
+                                   rtol=1e-4, atol=1e-6)
+        for name in ("centre", "size", "yaw"):
+            np.testing.assert_allclose(getattr(split, name), getattr(one, name),
+                                       rtol=0, atol=1e-4)

@@ -371,6 +371,7 @@ def test_a_paper_run_from_before_ray_chunks_resumes(tmp_path):
     one_pass = json.loads(json.dumps(paper.to_dict()))
     one_pass["render"]["ray_chunk"] = None
     one_pass["render"]["residual_softmin_cutoff"] = None  # evaluated everywhere, as before
+    one_pass["render"]["chunk_threads"] = 1  # chunks one after another (speed only)
     (out / "config.json").write_text(json.dumps(one_pass))
     assert check_resume(out, paper, SEQUENCE, None, overwrite=False)
     approximate = json.loads(json.dumps(one_pass))

@@ -31,6 +31,7 @@ import torch
 from jaxtyping import Bool, Float
 from torch import Tensor
 
+from vsrd.autolabel.chunk_threads import chunk_workers
 from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
 from vsrd.autolabel.motion import (
@@ -41,7 +42,7 @@ from vsrd.autolabel.motion import (
 )
 from vsrd.autolabel.motion_decision import motion_start
 from vsrd.autolabel.robust import clearance_projected_boxes
-from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
+from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene, ray_chunks
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
 
@@ -226,8 +227,9 @@ def dense_distances(
     config: AutolabelConfig, generator: torch.Generator, poses: RayBoxPoses | None = None,
 ) -> Float[Tensor, "R S"]:
     """The dense renderer's sample distances (metres, no gradient; the random part), the coarse
-    pass ``render.ray_chunk`` rays at a time."""
+    pass ``render.ray_chunk`` rays at a time, ``render.chunk_threads`` chunks at once."""
     render = config.render
+    chunks = len(ray_chunks(origins.shape[0], render.ray_chunk))
     return scene.sample_distances(
         origins, directions, near=render.near, far=render.far,
         coarse_samples=render.coarse_samples, fine_samples=render.fine_samples,
@@ -235,6 +237,7 @@ def dense_distances(
         use_residual=schedule.residual_on, residual_margin=render.residual_margin,
         perturb=render.perturb, generator=generator, poses=poses,
         residual_cutoff=render.residual_softmin_cutoff, ray_chunk=render.ray_chunk,
+        chunk_threads=chunk_workers(render.chunk_threads, chunks, origins.device),
     )
 
 

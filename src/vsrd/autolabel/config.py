@@ -164,6 +164,11 @@ class RenderConfig:
     random samples are those of one pass over all rays, up to float round-off). Smaller tensors:
     less memory and a faster step on a CPU (bench/autolabel_speed.md). None = all rays at once.
     The in-box renderer (``fast``, a few hundred rays) ignores it."""
+    chunk_threads: int | None = None
+    """CPU threads rendering ``ray_chunk`` chunks side by side, one intra-op thread each
+    (:mod:`vsrd.autolabel.chunk_threads`); None = the process's intra-op threads
+    (``--threads``), 1 = one chunk after another. Speed only: the gradients are those of one
+    thread up to float round-off (summation order). Ignored off the CPU and without chunks."""
 
 
 @dataclass(frozen=True)

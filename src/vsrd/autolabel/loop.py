@@ -25,6 +25,7 @@ import torch
 from jaxtyping import Float, Int
 from torch import Tensor
 
+from vsrd.autolabel.chunk_threads import add_gradients, chunk_workers, map_in_threads
 from vsrd.autolabel.components import (
     INITIALISERS,
     MOTION_MODELS,
@@ -288,7 +289,10 @@ def backward_rendered_in_chunks(
     at once, so the scene's gradients accumulate and only one chunk's graph is alive. Shares:
     the (weighted) BCE sum of the chunk over the total weight of all rays; the chunk's rays over
     all rays for the eikonal mean. Returns the terms' values (detached; those of
-    :func:`loss_terms` on all rays up to round-off).
+    :func:`loss_terms` on all rays up to round-off). With ``render.chunk_threads`` above 1 (by
+    default the process's intra-op threads), the chunks run on that many CPU threads at once
+    (:mod:`vsrd.autolabel.chunk_threads`): each thread sums its chunks' gradients, and the sums
+    are added to the parameters' ``.grad`` in thread order.
     """
     losses = config.losses
     distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
@@ -296,20 +300,49 @@ def backward_rendered_in_chunks(
     if weights is None:
         weights = torch.ones_like(targets)
     total_weight = weights.sum().clamp(min=1e-9)
-    silhouette = eikonal = projected.new_zeros(())
-    for rows in chunks:
+
+    def chunk_terms(rows: slice) -> tuple[Tensor, Tensor, Tensor]:
+        """The chunk's share of the weighted loss, and of the silhouette and eikonal terms."""
         rendered = dense_sections(scene, origins[rows], directions[rows], distances[rows],
                                   schedule, config, None if poses is None else poses.rows(rows))
         chunk_silhouette = silhouette_loss_part(rendered.labels, targets[rows], weights[rows],
                                                 total_weight)
         loss = losses.silhouette_weight * chunk_silhouette
-        silhouette = silhouette + chunk_silhouette.detach()
+        chunk_eikonal = projected.new_zeros(())
         if schedule.residual_on:
             chunk_eikonal = rendered.eikonal * ((rows.stop - rows.start) / origins.shape[0])
             loss = loss + losses.eikonal_weight * chunk_eikonal
-            eikonal = eikonal + chunk_eikonal.detach()
-        # The projection loss and the motion poses share the boxes' graph: keep it.
-        loss.backward(retain_graph=True)
+        return loss, chunk_silhouette.detach(), chunk_eikonal.detach()
+
+    workers = chunk_workers(config.render.chunk_threads, len(chunks), origins.device)
+    if workers == 1:
+        silhouette = eikonal = projected.new_zeros(())
+        for rows in chunks:
+            loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
+            silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
+            # The projection loss and the motion poses share the boxes' graph: keep it.
+            loss.backward(retain_graph=True)
+        return {"silhouette": silhouette, "eikonal": eikonal}
+    parameters = [parameter for parameter in scene.parameters() if parameter.requires_grad]
+
+    def render_group(group: list[slice]) -> tuple[list[Tensor | None], Tensor, Tensor]:
+        """One thread's chunks: their gradients and terms, summed in chunk order."""
+        sums: list[Tensor | None] = [None] * len(parameters)
+        silhouette = eikonal = projected.new_zeros(())
+        for rows in group:
+            loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
+            silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
+            gradients = torch.autograd.grad(loss, parameters, retain_graph=True,
+                                            allow_unused=True)
+            sums = [g if s is None else s if g is None else s + g
+                    for s, g in zip(sums, gradients)]
+        return sums, silhouette, eikonal
+
+    results = map_in_threads(render_group, chunks, workers)
+    add_gradients(parameters, [sums for sums, _, _ in results])
+    silhouette = eikonal = projected.new_zeros(())
+    for _, group_silhouette, group_eikonal in results:
+        silhouette, eikonal = silhouette + group_silhouette, eikonal + group_eikonal
     return {"silhouette": silhouette, "eikonal": eikonal}
 
 

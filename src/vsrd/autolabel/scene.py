@@ -6,6 +6,7 @@ Frame: the target's gravity-aligned frame; metres. Rays come in that frame with 
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -13,6 +14,7 @@ from jaxtyping import Bool, Float
 from torch import Tensor, nn
 
 from vsrd.autolabel import rendering
+from vsrd.autolabel.chunk_threads import map_in_threads
 from vsrd.autolabel.intervals import merged_interval, ray_box_intervals
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField, cuboid_sdf
 from vsrd.geometry import to_box_local
@@ -275,13 +277,15 @@ class SilhouetteScene(nn.Module):
         poses: RayBoxPoses | None = None,
         residual_cutoff: float | None = None,
         ray_chunk: int | None = None,
+        chunk_threads: int = 1,
     ) -> Float[Tensor, "R S"]:
         """Steps 1 and 2 of :meth:`render` (no gradients): the sorted coarse + fine sample
         distances (metres) of every ray, ``S = coarse_samples + fine_samples``.
 
         ``ray_chunk``: evaluate the coarse SDF that many rays at a time (same values; smaller
-        tensors). The random draws are made for all rays at once, so the distances do not
-        depend on it.
+        tensors), ``chunk_threads`` chunks at once (:mod:`vsrd.autolabel.chunk_threads`; the
+        same values again). The random draws are made for all rays at once, so the distances do
+        not depend on either.
         """
         if coarse_samples < 2:
             raise ValueError(f"need at least 2 coarse samples per ray, got {coarse_samples}")
@@ -293,7 +297,7 @@ class SilhouetteScene(nn.Module):
             origins, directions, coarse, fine_samples, std=std, temperature=temperature,
             soft=soft, use_residual=use_residual, residual_margin=residual_margin,
             perturb=perturb, generator=generator, poses=poses, residual_cutoff=residual_cutoff,
-            ray_chunk=ray_chunk,
+            ray_chunk=ray_chunk, chunk_threads=chunk_threads,
         )
 
     def render_in_boxes(
@@ -405,27 +409,41 @@ class SilhouetteScene(nn.Module):
         poses: RayBoxPoses | None = None,
         residual_cutoff: float | None = None,
         ray_chunk: int | None = None,
+        chunk_threads: int = 1,
     ) -> Float[Tensor, "R S"]:
         """The hierarchical sampling pass of both renderers, without gradients: the scene SDF at
         the sorted ``coarse`` distances gives NeuS weights, ``fine_samples`` more distances are
         drawn from them by inverse CDF; returns the sorted union (``S = C + fine_samples``,
-        metres). ``reach`` as in :meth:`render_sections`; ``ray_chunk`` as in
-        :meth:`sample_distances`."""
+        metres). ``reach`` as in :meth:`render_sections`; ``ray_chunk`` and ``chunk_threads`` as
+        in :meth:`sample_distances`."""
         union = soft_union if soft else hard_union
         reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
-        with torch.no_grad():
+
+        def coarse_sdf(chunks: Sequence[slice]) -> list[Tensor]:
+            """The scene SDF at the coarse distances of each chunk's rays."""
             sdf_chunks = []
-            for rows in ray_chunks(origins.shape[0], ray_chunk):
-                points = (origins[rows, None, :]
-                          + coarse[rows, :, None] * directions[rows, None, :])
-                chunk_poses = None if poses is None else poses.rows(rows)
-                if reach is None:
-                    instance_sdf = self.instance_sdf(points, use_residual, residual_margin,
-                                                     poses=chunk_poses, residual_reach=reach_m)
-                else:
-                    instance_sdf = self.reachable_instance_sdf(points, reach[rows], chunk_poses)
-                sdf_chunks.append(union(instance_sdf, temperature)[0])
-            sdf = torch.cat(sdf_chunks)
+            with torch.no_grad():
+                for rows in chunks:
+                    points = (origins[rows, None, :]
+                              + coarse[rows, :, None] * directions[rows, None, :])
+                    chunk_poses = None if poses is None else poses.rows(rows)
+                    if reach is None:
+                        instance_sdf = self.instance_sdf(points, use_residual, residual_margin,
+                                                         poses=chunk_poses,
+                                                         residual_reach=reach_m)
+                    else:
+                        instance_sdf = self.reachable_instance_sdf(points, reach[rows],
+                                                                   chunk_poses)
+                    sdf_chunks.append(union(instance_sdf, temperature)[0])
+            return sdf_chunks
+
+        chunks = ray_chunks(origins.shape[0], ray_chunk)
+        workers = max(1, min(chunk_threads, len(chunks)))
+        # group k holds chunks k, k + workers, ...: put them back in ray order
+        groups = map_in_threads(coarse_sdf, chunks, workers)
+        in_order = [groups[index % workers][index // workers] for index in range(len(chunks))]
+        with torch.no_grad():
+            sdf = torch.cat(in_order)
             alpha = rendering.neus_alpha(sdf[:, :-1], sdf[:, 1:], std)
             weights = rendering.weights_from_alpha(alpha)
             fine = rendering.sample_pdf(
