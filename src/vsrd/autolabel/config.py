@@ -280,6 +280,18 @@ class RobustConfig:
     """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
     trim_fraction: float = 0.25
     """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    edge_weights: bool = False
+    """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
+    edge's weight comes from that edge's residual against the instance's median residual of the
+    same edge over its views (the same M-estimator and scale rule), so one bad edge of one view
+    (a merged neighbour's side, an occluder's cut) does not discard that view's other edges; the
+    DIoU part keeps the per-view weight. False: one weight per view (the 2026-12-15 round)."""
+    cut_edge_px: int = 0
+    """Mask box edges cut by a nearer car: an edge of an instance's mask box whose extreme
+    pixels have, within this many pixels outward, pixels of another car's mask whose box
+    bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
+    projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
+    short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

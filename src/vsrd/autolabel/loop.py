@@ -48,6 +48,7 @@ from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
+    bounded_mask_boxes,
     project_mask_boxes,
     robust_projection_loss,
     silhouette_ray_weights,
@@ -199,6 +200,16 @@ def project_for_masks(
             torch.where(moving, wheels[1], plain[1]))
 
 
+def compared_mask_boxes(
+    projected: Float[Tensor, "V N 4"], views: TargetViews, instance_of_box: Int[Tensor, " N"]
+) -> Float[Tensor, "V N 4"]:
+    """The matched instances' mask boxes as the projection loss compares them: with
+    ``views.mask_edge_cuts`` (``RobustConfig.cut_edge_px``) a cut edge is a bound
+    (:func:`~vsrd.autolabel.robust.bounded_mask_boxes`), else the mask boxes themselves."""
+    cuts = None if views.mask_edge_cuts is None else views.mask_edge_cuts[:, instance_of_box]
+    return bounded_mask_boxes(projected, views.mask_boxes[:, instance_of_box], cuts)
+
+
 def silhouette_targets(
     projected: Float[Tensor, "V N 4"],
     views: TargetViews,
@@ -210,7 +221,7 @@ def silhouette_targets(
     ``config.robust`` (:func:`~vsrd.autolabel.robust.silhouette_ray_weights`; None: unweighted)."""
     losses = config.losses
     weights = silhouette_ray_weights(
-        projected.detach(), views.mask_boxes[:, instance_of_box],
+        projected.detach(), compared_mask_boxes(projected, views, instance_of_box),
         views.mask_visible[:, instance_of_box], batch.views, views.image_size, config.robust,
         huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
     )
@@ -233,7 +244,7 @@ def loss_terms(
     (:mod:`vsrd.autolabel.robust`)."""
     losses, robust = config.losses, config.robust
     zero = projected.new_zeros(())
-    mask_boxes = views.mask_boxes[:, instance_of_box]
+    mask_boxes = compared_mask_boxes(projected, views, instance_of_box)
     mask_visible = views.mask_visible[:, instance_of_box]
     project_loss = projection_loss if robust.view_weighting == "none" else (
         lambda *args, **kwargs: robust_projection_loss(*args, config=robust, **kwargs))

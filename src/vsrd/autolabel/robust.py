@@ -111,9 +111,127 @@ def robust_projection_loss(
     residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
     weights = robust_view_weights(residual, visible, config)
     # Each instance keeps its share of the total (its visible views), whatever its weights.
-    per_instance = (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
+    if config.edge_weights:
+        per_instance = edge_weighted_projection(projected, mask_boxes, visible, weights, config,
+                                                huber_weight, diou_weight)
+    else:
+        per_instance = (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
     views = visible.to(residual.dtype).sum(dim=0)
     return (per_instance * views).sum() / views.sum().clamp(min=1.0)
+
+
+def edge_weighted_projection(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    visible: Bool[Tensor, "V N"],
+    view_weights: Float[Tensor, "V N"],
+    config: RobustConfig,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, " N"]:
+    """Per instance, the projection loss with one robust weight per (view, edge) for the
+    smooth-L1 part (``config.edge_weights``): each edge coordinate's residual weighed by
+    :func:`robust_view_weights` of that edge's column (views x one edge of one instance), the
+    weighted mean over views and edges; plus ``diou_weight`` x the ``view_weights``-weighted
+    mean of ``1 - DIoU`` over views. With all weights 1 it is
+    :func:`vsrd.autolabel.losses.projection_loss_per_instance`.
+
+    Example:
+        >>> from vsrd.autolabel.losses import projection_loss_per_instance
+        >>> p = torch.tensor([[[0.0, 0.0, 10.0, 10.0]], [[1.0, 0.0, 11.0, 10.0]]])
+        >>> m = torch.tensor([[[0.0, 0.0, 10.0, 10.0]], [[0.0, 0.0, 10.0, 12.0]]])
+        >>> v = torch.ones(2, 1, dtype=torch.bool)
+        >>> plain = edge_weighted_projection(p, m, v, torch.ones(2, 1), RobustConfig())
+        >>> bool(torch.isclose(plain, projection_loss_per_instance(p, m, v)).all())
+        True
+    """
+    views, count = visible.shape
+    huber = huber_weight * torch.nn.functional.smooth_l1_loss(
+        projected, mask_boxes, reduction="none", beta=1.0)
+    columns = huber.permute(0, 2, 1).reshape(views, 4 * count)  # (V, 4N): edge-major per view
+    edge_visible = visible[:, None, :].expand(views, 4, count).reshape(views, 4 * count)
+    weights = robust_view_weights(columns, edge_visible, config)
+    huber_part = ((weights * columns).reshape(views, 4, count).sum(dim=(0, 1))
+                  / weights.reshape(views, 4, count).sum(dim=(0, 1)).clamp(min=1e-9))
+    diou = diou_weight * (1 - box_diou(projected, mask_boxes))
+    diou_part = (view_weights * diou).sum(dim=0) / view_weights.sum(dim=0).clamp(min=1e-9)
+    return huber_part + diou_part
+
+
+def mask_edge_cuts(
+    mask: np.ndarray, box: tuple[float, float, float, float], occluders: np.ndarray, reach_px: int,
+) -> np.ndarray:
+    """Which edges ``(x1, y1, x2, y2)`` of a mask's tight box are cut by ``occluders``: of the
+    rows (for x1 / x2) or columns (for y1 / y2) whose extreme mask pixel lies on the box edge
+    (within 1 px), at least half have an occluder pixel within ``reach_px`` beyond that extreme
+    (the pixels that make the edge end at an occluder, not at the car's own outline).
+
+    Args:
+        mask: (H, W) bool, one instance; ``box`` its tight box (pixel centres, inclusive).
+        occluders: (H, W) bool, the pixels of the nearer cars' masks.
+
+    Returns:
+        (4,) bool.
+
+    >>> m = np.zeros((8, 10), bool); m[2:6, 4:8] = True
+    >>> o = np.zeros((8, 10), bool); o[0:8, 1:3] = True      # a car covering the left end
+    >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2).tolist()
+    [True, False, False, False]
+    >>> o[:] = False; o[6:8, 0:5] = True                      # only the bottom-left corner
+    >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2).tolist()
+    [False, False, False, False]
+    """
+    cuts = np.zeros(4, dtype=bool)
+    if reach_px <= 0 or not mask.any() or not occluders.any():
+        return cuts
+    x1, y1, x2, y2 = (int(round(v)) for v in box)
+    for edge in range(4):
+        along_rows = edge in (0, 2)  # x1 / x2: each row's extreme column
+        lines = mask[y1:y2 + 1, :] if along_rows else mask[:, x1:x2 + 1].T
+        near = occluders[y1:y2 + 1, :] if along_rows else occluders[:, x1:x2 + 1].T
+        size = lines.shape[1]
+        present = lines.any(axis=1)
+        if edge < 2:
+            extreme = np.argmax(lines, axis=1)
+            bound, outward = (x1, y1)[edge], -1
+        else:
+            extreme = size - 1 - np.argmax(lines[:, ::-1], axis=1)
+            bound, outward = (x2, y2)[edge - 2], 1
+        on_edge = np.flatnonzero(present & (np.abs(extreme - bound) <= 1))
+        if not len(on_edge):
+            continue
+        hits = 0
+        for line in on_edge:
+            low, high = sorted((extreme[line] + outward, extreme[line] + outward * reach_px))
+            low, high = max(low, 0), min(high, size - 1)
+            hits += bool(low <= high and near[line, low:high + 1].any())
+        cuts[edge] = 2 * hits >= len(on_edge)
+    return cuts
+
+
+def bounded_mask_boxes(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    cuts: Bool[Tensor, "V N 4"] | None,
+) -> Float[Tensor, "V N 4"]:
+    """The mask boxes the projection loss compares with when cut edges are bounds
+    (``RobustConfig.cut_edge_px``): a cut edge's target is the projected edge itself (detached:
+    no cost) where the projection reaches beyond the mask edge, the mask edge otherwise.
+
+    Example:
+        >>> p = torch.tensor([[[0.0, 0.0, 12.0, 10.0]]]); m = torch.tensor([[[2.0, 0.0, 10.0, 10.0]]])
+        >>> bounded_mask_boxes(p, m, torch.tensor([[[True, False, True, False]]])).tolist()
+        [[[0.0, 0.0, 12.0, 10.0]]]
+    """
+    if cuts is None:
+        return mask_boxes
+    with torch.no_grad():
+        p = projected.detach()
+        beyond = torch.stack([torch.minimum(p[..., 0], mask_boxes[..., 0]),
+                              torch.minimum(p[..., 1], mask_boxes[..., 1]),
+                              torch.maximum(p[..., 2], mask_boxes[..., 2]),
+                              torch.maximum(p[..., 3], mask_boxes[..., 3])], dim=-1)
+        return torch.where(cuts, beyond, mask_boxes)
 
 
 def silhouette_known(

@@ -99,7 +99,8 @@ def optimise_and_score(
     masks = RefinedMasks(sequence, config.targets.class_name)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
-                       fill_under_body=config.robust.fill_under_body)
+                       fill_under_body=config.robust.fill_under_body,
+                       cut_edge_px=config.robust.cut_edge_px)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     group_views = load_views(sequence, target, target.group_frames, config.targets,

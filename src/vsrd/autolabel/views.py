@@ -28,6 +28,7 @@ from torch import Tensor
 from vsrd.autolabel.config import TargetConfig
 from vsrd.autolabel.rays import stack_instance_sdfs, visibility
 from vsrd.autolabel.robust import fill_under_body as fill_gap
+from vsrd.autolabel.robust import mask_edge_cuts as edge_cuts
 from vsrd.autolabel.targets import Target, passes_limits, refined_instances
 from vsrd.data.sequence import DataError, Instance, Sequence
 from vsrd.geometry import gravity_alignment
@@ -51,6 +52,8 @@ class TargetViews:
             None when loaded only for scoring.
         timestamps: (V,) seconds of each view relative to the target frame (0 for the target
             frame), for a motion model; None only for hand-built views.
+        mask_edge_cuts: (V, N, 4) whether each mask box edge is cut by a nearer car's mask
+            (:func:`vsrd.autolabel.robust.mask_edge_cuts`), or None when not computed.
     """
 
     frames: tuple[int, ...]
@@ -63,6 +66,7 @@ class TargetViews:
     mask_visible: Bool[Tensor, "V N"]
     instance_sdfs: Float[Tensor, "V N H W"] | None
     timestamps: Float[Tensor, " V"] | None = None
+    mask_edge_cuts: Bool[Tensor, "V N 4"] | None = None
 
     def to(self, device: torch.device | str) -> "TargetViews":
         move = lambda tensor: None if tensor is None else tensor.to(device)  # noqa: E731
@@ -70,6 +74,7 @@ class TargetViews:
             self.frames, self.instance_ids, move(self.intrinsics), self.image_size,
             move(self.aligned_to_camera), move(self.aligned_to_view), move(self.mask_boxes),
             move(self.mask_visible), move(self.instance_sdfs), move(self.timestamps),
+            move(self.mask_edge_cuts),
         )
 
 
@@ -126,6 +131,7 @@ def load_views(
     with_sdfs: bool = True,
     masks: RefinedMasks | None = None,
     fill_under_body: bool = False,
+    cut_edge_px: int = 0,
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
 
@@ -137,6 +143,8 @@ def load_views(
         fill_under_body: the contour distances (silhouette targets) come from the masks with
             the gap under the body filled (:func:`vsrd.autolabel.robust.fill_under_body`);
             mask boxes are unchanged.
+        cut_edge_px: > 0: also find the mask box edges cut by a nearer car's mask within that
+            many pixels (``mask_edge_cuts``; any refined car of the frame can occlude).
     """
     masks = masks if masks is not None else RefinedMasks(sequence, config.class_name)
     target_pose = checked_pose(sequence, target.target_frame)
@@ -145,6 +153,7 @@ def load_views(
     aligned_to_target[:3, :3] = aligned_to_camera
     transforms, view_masks = [], []
     boxes = np.zeros((len(frames), len(target.instance_ids), 4), dtype=np.float32)
+    cuts = np.zeros((len(frames), len(target.instance_ids), 4), dtype=bool)
     for view, frame in enumerate(frames):
         view_pose = checked_pose(sequence, frame)
         transforms.append(np.linalg.inv(view_pose) @ target_pose @ aligned_to_target)
@@ -153,6 +162,8 @@ def load_views(
         for column, instance_id in enumerate(target.instance_ids):
             if instance_id in instances:
                 boxes[view, column] = instances[instance_id].box2d
+                if cut_edge_px > 0:
+                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px)
     return TargetViews(
         frames=tuple(frames),
         instance_ids=target.instance_ids,
@@ -168,4 +179,16 @@ def load_views(
             target.instance_ids, sequence.image_size,
         ) if with_sdfs else None,
         timestamps=relative_times(sequence, target.target_frame, tuple(frames)),
+        mask_edge_cuts=torch.from_numpy(cuts) if cut_edge_px > 0 else None,
     )
+
+
+def nearer_car_cuts(instances: dict[int, Instance], instance_id: int, reach_px: int) -> np.ndarray:
+    """(4,) bool: the edges of ``instance_id``'s mask box cut by the masks of the frame's other
+    cars whose box bottom is lower in the image (nearer on a flat road)."""
+    own = instances[instance_id]
+    occluders = [other.mask for i, other in instances.items()
+                 if i != instance_id and other.box2d[3] > own.box2d[3]]
+    if not occluders:
+        return np.zeros(4, dtype=bool)
+    return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px)
