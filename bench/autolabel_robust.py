@@ -114,6 +114,9 @@ CONFIGS = {
     "new-static+merge": lambda: static_robust_with(relink_max_gap=0, split_max_gap=0, merge_max_gap=2),
     "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
     "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
+    "new-static+ids+cut": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2, cut_edge_px=3),
+    "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
+                                                       edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
                                                   motion=None),
     "old-static+repair": lambda: dataclasses.replace(fast_with(
@@ -126,7 +129,9 @@ new = the ``robust`` preset (``fast`` + every robust piece);
 component ablation of the static cars' AP); ``new-static`` = the ``robust`` preset of the
 2026-12-15 round (no track repair), ``new-static+ids`` = today's ``robust`` preset (id switches
 relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all three) the
-:mod:`vsrd.autolabel.tracks` pieces measured one by one."""
+:mod:`vsrd.autolabel.tracks` pieces measured one by one; ``+cut`` = mask box edges cut by a
+nearer car as bounds (``cut_edge_px=3``), ``+edges`` = per-edge view weights (2026-12-18
+evening round)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

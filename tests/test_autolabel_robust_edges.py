@@ -109,3 +109,31 @@ def test_a_cut_edge_is_a_bound_for_the_projection_loss():
         assert projected.grad[0, 0, 1:].abs().max() < 1e-2  # the DIoU part only
     # Without cuts the mask box is the target as it is.
     assert torch.equal(bounded_mask_boxes(mask - 5, mask, None), mask)
+
+
+def test_the_confidence_reads_a_cut_edge_as_a_bound():
+    """A right box whose left end is hidden: the mask box ends 30 px short of its projection on
+    the left, an edge cut by the occluder. Compared as a bound, the box is not marked down."""
+    import dataclasses
+
+    from vsrd.autolabel.config import fast_preset
+    from vsrd.autolabel.view_confidence import score_view_consistency
+    from vsrd.autolabel.views import TargetViews
+
+    views = driving_views(3)
+    projected, _ = project_boxes(*TRUE_BOX, views, K, IMAGE, 0.1)
+    masks = projected.clone()
+    masks[:, 0, 0] += 30.0
+    cut = torch.zeros(3, 1, 4, dtype=torch.bool)
+    cut[:, 0, 0] = True
+    target_views = TargetViews(
+        frames=(0, 1, 2), instance_ids=(7,), intrinsics=K, image_size=IMAGE,
+        aligned_to_camera=torch.eye(3), aligned_to_view=views, mask_boxes=masks,
+        mask_visible=torch.ones(3, 1, dtype=torch.bool), instance_sdfs=None, mask_edge_cuts=cut)
+    config = dataclasses.replace(fast_preset(), robust=RobustConfig(cut_edge_px=3))
+    box = [value.double().numpy() for value in TRUE_BOX]
+    bounded = score_view_consistency(*box, (7,), target_views, config)
+    plain = score_view_consistency(*box, (7,), dataclasses.replace(target_views, mask_edge_cuts=None),
+                                   config)
+    assert bounded[0] == pytest.approx(1.0, abs=1e-4)
+    assert plain[0] < 0.9

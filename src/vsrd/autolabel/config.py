@@ -292,6 +292,10 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
+    confidence_cut_edges: bool = True
+    """With ``cut_edge_px``: the view-consistency confidence compares a cut edge as the loss does,
+    as a bound (a box reaching behind its occluder is not marked down); False: with the mask
+    boxes as they are."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

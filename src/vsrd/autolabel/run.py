@@ -110,7 +110,8 @@ def optimise_and_score(
     if config.robust.confidence == "view-consistency":
         frames = tuple(sorted(set(target.view_frames) | set(target.group_frames)))
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
-                               masks=masks)
+                               masks=masks, cut_edge_px=config.robust.cut_edge_px
+                               if config.robust.confidence_cut_edges else 0)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
     if config.motion is not None and config.motion.confidence == "ground-contact":

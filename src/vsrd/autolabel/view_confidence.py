@@ -29,7 +29,7 @@ from torch import Tensor
 
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.losses import box_iou
-from vsrd.autolabel.robust import project_mask_boxes
+from vsrd.autolabel.robust import bounded_mask_boxes, project_mask_boxes
 from vsrd.autolabel.views import TargetViews
 
 
@@ -84,7 +84,9 @@ def score_view_consistency(
     """:func:`view_consistency_confidence` of optimised boxes (aligned frame; box ``n`` belongs
     to ``instance_ids[n]``) over ``views`` (e.g. the target's optimisation and group frames),
     projected as the loop projects them for the masks
-    (:func:`vsrd.autolabel.robust.project_mask_boxes`). (N,) in [0, 1]."""
+    (:func:`vsrd.autolabel.robust.project_mask_boxes`); with ``views.mask_edge_cuts`` a cut edge
+    is compared as the loss compares it, a bound (:func:`vsrd.autolabel.robust.bounded_mask_boxes`:
+    a box reaching behind its occluder is not marked down). (N,) in [0, 1]."""
     projected, valid = project_mask_boxes(
         torch.from_numpy(centre).float(), torch.from_numpy(size).float(),
         torch.from_numpy(yaw).float(), views.aligned_to_view.cpu(), views.intrinsics.cpu(),
@@ -92,8 +94,10 @@ def score_view_consistency(
     )
     column = {instance_id: c for c, instance_id in enumerate(views.instance_ids)}
     columns = torch.tensor([column[i] for i in instance_ids], dtype=torch.long)
+    cuts = None if views.mask_edge_cuts is None else views.mask_edge_cuts.cpu()[:, columns]
+    mask_boxes = bounded_mask_boxes(projected, views.mask_boxes.cpu()[:, columns], cuts)
     confidence = view_consistency_confidence(
-        projected, valid, views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns],
+        projected, valid, mask_boxes, views.mask_visible.cpu()[:, columns],
         visible_power=config.robust.confidence_visible_power,
         reduction=config.robust.confidence_view_reduction,
     )
