@@ -130,10 +130,15 @@ def test_the_confidence_reads_a_cut_edge_as_a_bound():
         frames=(0, 1, 2), instance_ids=(7,), intrinsics=K, image_size=IMAGE,
         aligned_to_camera=torch.eye(3), aligned_to_view=views, mask_boxes=masks,
         mask_visible=torch.ones(3, 1, dtype=torch.bool), instance_sdfs=None, mask_edge_cuts=cut)
-    config = dataclasses.replace(fast_preset(), robust=RobustConfig(cut_edge_px=3))
+    config = dataclasses.replace(fast_preset(), robust=RobustConfig(cut_edge_px=3,
+                                                                    confidence_cut_power=0.0))
     box = [value.double().numpy() for value in TRUE_BOX]
     bounded = score_view_consistency(*box, (7,), target_views, config)
     plain = score_view_consistency(*box, (7,), dataclasses.replace(target_views, mask_edge_cuts=None),
                                    config)
     assert bounded[0] == pytest.approx(1.0, abs=1e-4)
     assert plain[0] < 0.9
+    # A car seen only in part is less certain: one edge of four cut in every view, power 0.25.
+    partial = dataclasses.replace(config, robust=RobustConfig(cut_edge_px=3))
+    scored = score_view_consistency(*box, (7,), target_views, partial)
+    assert scored[0] == pytest.approx(0.75**0.25, abs=1e-4)

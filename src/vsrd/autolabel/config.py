@@ -296,6 +296,12 @@ class RobustConfig:
     """With ``cut_edge_px``: the view-consistency confidence compares a cut edge as the loss does,
     as a bound (a box reaching behind its occluder is not marked down); False: with the mask
     boxes as they are."""
+    confidence_cut_power: float = 0.25
+    """With cut edges in the confidence: it is multiplied by ``(1 - c) ** confidence_cut_power``,
+    ``c`` the box's share of cut edges over its views with a mask (a car seen only in part is
+    less certain; bounds let a wrong box through). 0.25 chosen on the exact and segmenter + pose
+    runs of the 2026-12-18 evening round by rescoring their boxes offline (Spearman 0.62 / 0.73
+    at 0 -> 0.72 / 0.73)."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

@@ -86,7 +86,8 @@ def score_view_consistency(
     projected as the loop projects them for the masks
     (:func:`vsrd.autolabel.robust.project_mask_boxes`); with ``views.mask_edge_cuts`` a cut edge
     is compared as the loss compares it, a bound (:func:`vsrd.autolabel.robust.bounded_mask_boxes`:
-    a box reaching behind its occluder is not marked down). (N,) in [0, 1]."""
+    a box reaching behind its occluder is not marked down), and the confidence is multiplied by
+    ``(1 - cut_share) ** robust.confidence_cut_power`` (:func:`cut_share`). (N,) in [0, 1]."""
     projected, valid = project_mask_boxes(
         torch.from_numpy(centre).float(), torch.from_numpy(size).float(),
         torch.from_numpy(yaw).float(), views.aligned_to_view.cpu(), views.intrinsics.cpu(),
@@ -101,4 +102,20 @@ def score_view_consistency(
         visible_power=config.robust.confidence_visible_power,
         reduction=config.robust.confidence_view_reduction,
     )
+    if cuts is not None:
+        confidence = confidence * (1 - cut_share(cuts, views.mask_visible.cpu()[:, columns])) ** (
+            config.robust.confidence_cut_power)
     return confidence.double().numpy()
+
+
+def cut_share(cuts: Bool[Tensor, "V N 4"], mask_visible: Bool[Tensor, "V N"]) -> Float[Tensor, " N"]:
+    """Per box, the share of its mask box edges cut by a nearer car over the views where it has
+    a mask (0 where it has none).
+
+    Example:
+        >>> cuts = torch.tensor([[[True, False, False, False]], [[False] * 4]])
+        >>> cut_share(cuts, torch.ones(2, 1, dtype=torch.bool))
+        tensor([0.1250])
+    """
+    seen = mask_visible.to(torch.float32)
+    return (cuts.to(torch.float32).mean(dim=-1) * seen).sum(dim=0) / seen.sum(dim=0).clamp(min=1.0)
