@@ -95,7 +95,10 @@ def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
 
 
 def static_robust_with(**pieces) -> AutolabelConfig:
-    """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set."""
+    """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set;
+    cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
+    set, so the configurations of the earlier rows keep their meaning."""
+    pieces = {"cut_edge_px": 0, **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -130,8 +133,8 @@ component ablation of the static cars' AP); ``new-static`` = the ``robust`` pres
 2026-12-15 round (no track repair), ``new-static+ids`` = today's ``robust`` preset (id switches
 relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all three) the
 :mod:`vsrd.autolabel.tracks` pieces measured one by one; ``+cut`` = mask box edges cut by a
-nearer car as bounds (``cut_edge_px=3``), ``+edges`` = per-edge view weights (2026-12-18
-evening round)."""
+nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
+per-edge view weights (2026-12-18 evening round)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

@@ -218,3 +218,5 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
     assert robust.robust.confidence == "view-consistency" and robust.robust.max_mask_gap == 2
     assert robust.robust.relink_max_gap == 3 and robust.robust.split_max_gap == 2
     assert robust.robust.merge_max_gap == 0, "merge splitting measured no gain (bench)"
+    assert robust.robust.cut_edge_px == 3 and robust.robust.confidence_cut_edges
+    assert not robust.robust.edge_weights, "per-edge weights measured a loss (bench)"
