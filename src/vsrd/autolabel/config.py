@@ -285,6 +285,28 @@ class RobustConfig:
     """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
     trim_fraction: float = 0.25
     """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    edge_weights: bool = False
+    """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
+    edge's weight comes from that edge's residual against the instance's median residual of the
+    same edge over its views (the same M-estimator and scale rule), so one bad edge of one view
+    (a merged neighbour's side, an occluder's cut) does not discard that view's other edges; the
+    DIoU part keeps the per-view weight. False: one weight per view (the 2026-12-15 round)."""
+    cut_edge_px: int = 0
+    """Mask box edges cut by a nearer car: an edge of an instance's mask box whose extreme
+    pixels have, within this many pixels outward, pixels of another car's mask whose box
+    bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
+    projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
+    short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
+    confidence_cut_edges: bool = True
+    """With ``cut_edge_px``: the view-consistency confidence compares a cut edge as the loss does,
+    as a bound (a box reaching behind its occluder is not marked down); False: with the mask
+    boxes as they are."""
+    confidence_cut_power: float = 0.25
+    """With cut edges in the confidence: it is multiplied by ``(1 - c) ** confidence_cut_power``,
+    ``c`` the box's share of cut edges over its views with a mask (a car seen only in part is
+    less certain; bounds let a wrong box through). 0.25 chosen on the exact and segmenter + pose
+    runs of the 2026-12-18 evening round by rescoring their boxes offline (Spearman 0.62 / 0.73
+    at 0 -> 0.72 / 0.73)."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""
@@ -460,13 +482,16 @@ def robust_preset() -> AutolabelConfig:
     planning: id switches relinked across up to 3 frames, one- or two-frame split pieces
     joined back to their car (:mod:`vsrd.autolabel.tracks`; segmenter + pose noise, static
     Easy BEV@0.5 50.3 -> 63.9 on 18 targets; merged-neighbour splitting measured no gain and
-    stays off). Not the default: in the per-piece bench only the confidence gained on noisy
-    data without a loss on exact data."""
+    stays off), and mask box edges cut by a nearer car read as bounds (``cut_edge_px=3``, in
+    the loss and the confidence; static Easy BEV@0.5 on 18 targets 63.9 -> 68.6 on segmenter +
+    pose, 83.9 -> 89.3 on exact data). Not the default: in the per-piece bench only the
+    confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
+        cut_edge_px=3,
     ))
 
 

@@ -99,7 +99,8 @@ def optimise_and_score(
     masks = RefinedMasks(sequence, config.targets.class_name)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
-                       fill_under_body=config.robust.fill_under_body)
+                       fill_under_body=config.robust.fill_under_body,
+                       cut_edge_px=config.robust.cut_edge_px)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     group_views = load_views(sequence, target, target.group_frames, config.targets,
@@ -109,7 +110,8 @@ def optimise_and_score(
     if config.robust.confidence == "view-consistency":
         frames = tuple(sorted(set(target.view_frames) | set(target.group_frames)))
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
-                               masks=masks)
+                               masks=masks, cut_edge_px=config.robust.cut_edge_px
+                               if config.robust.confidence_cut_edges else 0)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
     if config.motion is not None and config.motion.confidence == "ground-contact":
