@@ -195,10 +195,15 @@ def project_for_masks(
     if clearance <= 0 or moving is None or not bool(moving.any()):
         return plain
     robust = dataclasses.replace(config.robust, ground_clearance=clearance)
-    wheels = project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
+    # Only the moving boxes are projected with their wheel contacts (gathered, then scattered
+    # into the plain boxes; each box's projection does not depend on the others).
+    index = moving.nonzero()[:, 0]
+    per_view = boxes.centre.dim() == 3
+    centre = boxes.centre[:, index] if per_view else boxes.centre[index]
+    yaw = boxes.yaw[:, index] if per_view else boxes.yaw[index]
+    wheels = project_mask_boxes(centre, boxes.size[index], yaw, views.aligned_to_view,
                                 views.intrinsics, views.image_size, near, robust)
-    return (torch.where(moving[:, None], wheels[0], plain[0]),
-            torch.where(moving, wheels[1], plain[1]))
+    return plain[0].index_copy(1, index, wheels[0]), plain[1].index_copy(1, index, wheels[1])
 
 
 def compared_mask_boxes(

@@ -33,7 +33,8 @@ from torch import Tensor
 
 from vsrd.autolabel.config import RobustConfig
 from vsrd.autolabel.losses import box_diou, silhouette_loss_part
-from vsrd.geometry import project_boxes
+from vsrd.conventions import CORNER_SIGNS
+from vsrd.geometry import project_boxes, projected_box_2d, rotation_y
 
 
 def per_view_projection_residual(
@@ -271,10 +272,32 @@ def silhouette_known(
         return mask_visible | expected
 
 
-def clearance_projected_boxes(
-    centre: Float[Tensor, "N 3"],
+def _project_per_view(
+    centre: Float[Tensor, "V N 3"],
     size: Float[Tensor, "N 3"],
-    yaw: Float[Tensor, " N"],
+    yaw: Float[Tensor, "V N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    near: float,
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """:func:`vsrd.autolabel.motion.project_boxes_per_view`, the corners as
+    :func:`vsrd.geometry.box_corners` makes them but with ``size`` broadcast over the views in
+    the rotation (not expanded first): the gradients then sum over the views in the order the
+    earlier per-view ``vmap`` of :func:`project_boxes` summed them (bitwise, tests)."""
+    signs = torch.tensor(CORNER_SIGNS, dtype=centre.dtype, device=centre.device)
+    local = signs * (size[:, None, :] / 2)  # (N, 8, 3), as box_corners has it
+    corners = local @ rotation_y(yaw).transpose(-1, -2) + centre[..., None, :]
+    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
+    in_view = corners @ rotation.transpose(-1, -2) + translation[:, :, None, :]
+    return projected_box_2d(in_view, intrinsics.expand(*in_view.shape[:2], 3, 3), image_size,
+                            near=near)
+
+
+def clearance_projected_boxes(
+    centre: Float[Tensor, "*v N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, "*v N"],
     aligned_to_view: Float[Tensor, "V 4 4"],
     intrinsics: Float[Tensor, "3 3"],
     image_size: tuple[int, int],
@@ -285,7 +308,10 @@ def clearance_projected_boxes(
     of the body's 2D box (the box with its bottom raised by ``ground_clearance``) and that of the
     wheel contacts (a flat rectangle on the box bottom, ``wheel_inset_length * l`` in from the
     ends and ``wheel_inset_width`` m in from the sides). With ``ground_clearance == 0`` this is
-    :func:`vsrd.geometry.project_boxes`.
+    :func:`vsrd.geometry.project_boxes`. Static boxes (``centre`` (N, 3), ``yaw`` (N,)) or boxes
+    given per view (``centre`` (V, N, 3), ``yaw`` (V, N): view ``v`` sees box ``n`` at
+    ``centre[v, n]``; then the projection is
+    :func:`_project_per_view`, in one batched closed form).
 
     Example:
         >>> eye = torch.eye(4)[None]
@@ -298,24 +324,25 @@ def clearance_projected_boxes(
         >>> bool(mask[0, 0, 3] < plain[0, 0, 3]), bool(torch.allclose(mask[..., :3], plain[..., :3]))
         (True, True)
     """
+    project = project_boxes if centre.dim() == 2 else _project_per_view
     if config.ground_clearance <= 0:
-        return project_boxes(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)
+        return project(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)
     clearance = torch.minimum(torch.full_like(size[:, 1], config.ground_clearance), 0.5 * size[:, 1])
-    body_centre = torch.stack([centre[:, 0], centre[:, 1] - clearance / 2, centre[:, 2]], dim=-1)
+    x, y, z = centre.unbind(dim=-1)
+    body_centre = torch.stack([x, y - clearance / 2, z], dim=-1)
     body_size = torch.stack([size[:, 0], size[:, 1] - clearance, size[:, 2]], dim=-1)
     thin = 1e-2
-    wheel_centre = torch.stack([centre[:, 0], centre[:, 1] + size[:, 1] / 2 - thin / 2, centre[:, 2]],
-                               dim=-1)
+    wheel_centre = torch.stack([x, y + size[:, 1] / 2 - thin / 2, z], dim=-1)
     wheel_size = torch.stack([
         size[:, 0] * (1 - 2 * config.wheel_inset_length),
         torch.full_like(size[:, 1], thin),
         (size[:, 2] - 2 * config.wheel_inset_width).clamp(min=thin),
     ], dim=-1)
     # Body and wheel contacts in one projection (half the kernel launches of two).
-    both_boxes, both_valid = project_boxes(
-        torch.cat([body_centre, wheel_centre]), torch.cat([body_size, wheel_size]),
-        torch.cat([yaw, yaw]), aligned_to_view, intrinsics, image_size, near)
-    count = centre.shape[0]
+    both_boxes, both_valid = project(
+        torch.cat([body_centre, wheel_centre], dim=-2), torch.cat([body_size, wheel_size]),
+        torch.cat([yaw, yaw], dim=-1), aligned_to_view, intrinsics, image_size, near)
+    count = centre.shape[-2]
     body, wheels = both_boxes[:, :count], both_boxes[:, count:]
     body_valid, wheels_valid = both_valid[:, :count], both_valid[:, count:]
     both = body_valid & wheels_valid
@@ -366,9 +393,8 @@ def project_mask_boxes(
     per view (``centre`` (V, N, 3), ``yaw`` (V, N), as a motion model gives them: view ``v``
     sees box ``n`` at ``centre[v, n]``, ``yaw[v, n]``).
 
-    The per-view case is one batched call (``torch.func.vmap`` of
-    :func:`clearance_projected_boxes` over the views, each view with its own boxes and its own
-    ``aligned_to_view[v]``), equal to looping over the views, differentiable as usual.
+    Both cases are one batched call of :func:`clearance_projected_boxes` (no ``vmap``), equal
+    to looping over the views, differentiable as usual.
 
     Example:
         >>> eye = torch.eye(4).repeat(2, 1, 1); eye[1, 0, 3] = 1.0
@@ -383,16 +409,8 @@ def project_mask_boxes(
         >>> bool(torch.allclose(boxes, torch.cat(loop))), valid.shape
         (True, torch.Size([2, 1]))
     """
-    if centre.dim() == 2:
-        return clearance_projected_boxes(centre, size, yaw, aligned_to_view, intrinsics,
-                                         image_size, near, config)
-
-    def one_view(view_centre: Tensor, view_yaw: Tensor, to_view: Tensor) -> tuple[Tensor, Tensor]:
-        boxes, valid = clearance_projected_boxes(view_centre, size, view_yaw, to_view[None],
-                                                 intrinsics, image_size, near, config)
-        return boxes[0], valid[0]
-
-    return torch.func.vmap(one_view)(centre, yaw, aligned_to_view)
+    return clearance_projected_boxes(centre, size, yaw, aligned_to_view, intrinsics, image_size,
+                                     near, config)
 
 
 def silhouette_ray_weights(
