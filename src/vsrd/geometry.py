@@ -91,7 +91,7 @@ def projected_box_2d(
         inside the image. Invalid boxes hold zeros.
     """
     edges = torch.tensor(BOX_EDGES, device=corners.device)
-    start, end = corners[..., edges[:, 0], :], corners[..., edges[:, 1], :]
+    start, end = corners.index_select(-2, edges[:, 0]), corners.index_select(-2, edges[:, 1])
     depth_start, depth_end = start[..., 2], end[..., 2]
     crosses = (depth_start - near) * (depth_end - near) < 0
     fraction = (near - depth_start) / torch.where(
@@ -115,6 +115,22 @@ def projected_box_2d(
     return torch.where(valid[..., None], boxes, torch.zeros_like(boxes)), valid
 
 
+def points_in_views(
+    points: Float[Tensor, "V N P 3"], aligned_to_view: Float[Tensor, "V 4 4"]
+) -> Float[Tensor, "V N P 3"]:
+    """``points[v]`` mapped by ``aligned_to_view[v]`` (rotation then translation), one matrix
+    product per view over all its points (not one per box: the same values, faster).
+
+    >>> t = torch.eye(4)[None]; t[0, 0, 3] = 1.0
+    >>> points_in_views(torch.zeros(1, 2, 8, 3), t)[0, 1, 0].tolist()
+    [1.0, 0.0, 0.0]
+    """
+    views, count, per_box, _ = points.shape
+    rotation, translation = aligned_to_view[:, :3, :3], aligned_to_view[:, None, None, :3, 3]
+    flat = points.reshape(views, count * per_box, 3) @ rotation.transpose(-1, -2)
+    return flat.reshape(views, count, per_box, 3) + translation
+
+
 def project_boxes(
     centre: Float[Tensor, "N 3"],
     size: Float[Tensor, "N 3"],
@@ -128,8 +144,8 @@ def project_boxes(
     each of V views, ``aligned_to_view`` mapping that frame into each view's camera; edges are
     clipped at ``near`` metres and the boxes to the image (see :func:`projected_box_2d`)."""
     corners = box_corners(centre, size, yaw)
-    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
-    in_view = corners[None] @ rotation.transpose(-1, -2) + translation[:, :, None, :]
+    in_view = points_in_views(corners.expand(aligned_to_view.shape[0], *corners.shape),
+                              aligned_to_view)
     per_box_intrinsics = intrinsics.expand(*in_view.shape[:2], 3, 3)
     return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near)
 

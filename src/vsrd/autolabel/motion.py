@@ -31,7 +31,7 @@ from torch import Tensor, nn
 
 from vsrd.autolabel.fields import BoxParameters
 from vsrd.autolabel.scene import RayBoxPoses
-from vsrd.geometry import box_corners, projected_box_2d
+from vsrd.geometry import box_corners, points_in_views, projected_box_2d
 
 
 def ctrv_poses(
@@ -95,8 +95,7 @@ def project_boxes_per_view(
     ``centre[v, n]``, ``yaw[v, n]``, in the target's aligned frame); edges clipped at ``near``
     metres, boxes clipped to the image (:func:`vsrd.geometry.projected_box_2d`)."""
     corners = box_corners(centre, size[None].expand_as(centre), yaw)
-    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
-    in_view = corners @ rotation.transpose(-1, -2) + translation[:, :, None, :]
+    in_view = points_in_views(corners, aligned_to_view)
     per_box_intrinsics = intrinsics.expand(*in_view.shape[:2], 3, 3)
     return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near)
 

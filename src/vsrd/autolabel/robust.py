@@ -34,7 +34,7 @@ from torch import Tensor
 from vsrd.autolabel.config import RobustConfig
 from vsrd.autolabel.losses import box_diou, silhouette_loss_part
 from vsrd.conventions import CORNER_SIGNS
-from vsrd.geometry import project_boxes, projected_box_2d, rotation_y
+from vsrd.geometry import points_in_views, project_boxes, projected_box_2d, rotation_y
 
 
 def per_view_projection_residual(
@@ -288,8 +288,7 @@ def _project_per_view(
     signs = torch.tensor(CORNER_SIGNS, dtype=centre.dtype, device=centre.device)
     local = signs * (size[:, None, :] / 2)  # (N, 8, 3), as box_corners has it
     corners = local @ rotation_y(yaw).transpose(-1, -2) + centre[..., None, :]
-    rotation, translation = aligned_to_view[:, None, :3, :3], aligned_to_view[:, None, :3, 3]
-    in_view = corners @ rotation.transpose(-1, -2) + translation[:, :, None, :]
+    in_view = points_in_views(corners, aligned_to_view)
     return projected_box_2d(in_view, intrinsics.expand(*in_view.shape[:2], 3, 3), image_size,
                             near=near)
 
