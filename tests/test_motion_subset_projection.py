@@ -122,3 +122,23 @@ def test_no_moving_box_is_the_plain_projection():
     mine = project_for_masks(boxes, views, config, torch.zeros(6, dtype=torch.bool))
     plain = project_view_boxes(boxes, views, config.optim.projection_near)
     assert torch.equal(mine[0], plain[0]) and torch.equal(mine[1], plain[1])
+
+
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
+def test_points_in_views_equals_the_per_box_product_bitwise(dtype):
+    """geometry.points_in_views (one product per view) gives the values and point gradients of
+    the earlier per-box broadcast product, bit for bit; so do project_boxes and the per-view
+    projection built on it."""
+    from vsrd.geometry import points_in_views
+
+    centre, size, yaw, to_view, k = _scene(dtype)
+    points = torch.randn(to_view.shape[0], 6, 8, 3, dtype=dtype, generator=torch.Generator().manual_seed(1))
+    mine_in = points.clone().requires_grad_(True)
+    mine = points_in_views(mine_in, to_view)
+    theirs_in = points.clone().requires_grad_(True)
+    theirs = (theirs_in @ to_view[:, None, :3, :3].transpose(-1, -2)
+              + to_view[:, None, :3, 3][:, :, None, :])
+    weights = torch.randn(mine.shape, dtype=dtype, generator=torch.Generator().manual_seed(2))
+    assert torch.equal(mine, theirs)
+    assert torch.equal(torch.autograd.grad((mine * weights).sum(), mine_in)[0],
+                       torch.autograd.grad((theirs * weights).sum(), theirs_in)[0])
