@@ -78,6 +78,8 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "chunk_threads": chunk_threads,
             "steps": len(wall_steps),
             "wall_s_per_step": float(wall_steps.mean()), "cpu_s_per_step": float(cpu_steps.mean()),
+            "wall_s_of_each_step": [round(float(s), 3) for s in wall_steps],
+            "cpu_s_of_each_step": [round(float(s), 3) for s in cpu_steps],
             # minor page faults: fresh memory pages the step touched (large tensors are mapped
             # and returned to the system on every allocation)
             "page_faults_per_step": float(np.diff(faults)[1:].mean()),

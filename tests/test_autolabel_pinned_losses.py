@@ -121,19 +121,19 @@ def test_paper_losses_are_pinned_in_ray_chunks(box_target):
                                rtol=2e-4, atol=1e-6)
 
 
-def test_chunks_on_two_threads_give_the_pinned_losses_deterministically(box_target,
-                                                                      monkeypatch):
+def test_chunks_on_two_threads_give_the_numbers_of_one_thread(box_target, monkeypatch):
     """``render.chunk_threads=2``: the 4 chunks rendered two at a time on two threads give the
-    pinned losses, the boxes of one thread to round-off, the same numbers bit for bit when run
-    again, and leave the process's intra-op threads as they were."""
+    pinned losses and, bit for bit, the losses and boxes of one thread rendering them one after
+    another (each chunk's gradients are added in chunk order); the process's intra-op threads
+    are left as they were."""
     from vsrd.autolabel import chunk_threads, loop, scene
 
     thread_names = set()
 
     def spying(work, items, workers):
-        def named(group):
+        def named(item):
             thread_names.add(threading.current_thread().name)
-            return work(group)
+            return work(item)
         return chunk_threads.map_in_threads(named, items, workers)
 
     monkeypatch.setattr(loop, "map_in_threads", spying)
@@ -143,18 +143,15 @@ def test_chunks_on_two_threads_give_the_pinned_losses_deterministically(box_targ
     render = dataclasses.replace(config.render, ray_chunk=16)
     one = dataclasses.replace(config, render=render)
     two = dataclasses.replace(config, render=dataclasses.replace(render, chunk_threads=2))
-    first, again, sequential = (optimise_target(views, two), optimise_target(views, two),
-                                optimise_target(views, one))
+    first, sequential = optimise_target(views, two), optimise_target(views, one)
     assert torch.get_num_threads() == 1
     assert len({name for name in thread_names if name.startswith("vsrd-chunks")}) == 2
     torch.testing.assert_close(torch.tensor(_losses(first), dtype=torch.float64),
                                torch.tensor(PAPER_TOTALS, dtype=torch.float64),
                                rtol=2e-4, atol=1e-6)
-    assert _losses(again) == _losses(first)
+    assert _losses(first) == _losses(sequential)
     for name in ("centre", "size", "yaw"):
-        np.testing.assert_array_equal(getattr(again, name), getattr(first, name))
-        np.testing.assert_allclose(getattr(first, name), getattr(sequential, name),
-                                   rtol=0, atol=1e-5)
+        np.testing.assert_array_equal(getattr(first, name), getattr(sequential, name))
 
 
 @pytest.mark.parametrize("weighting", ["none", "cauchy"])

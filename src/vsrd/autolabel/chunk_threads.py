@@ -7,9 +7,10 @@ synchronises after every one, so two intra-op threads gave only 1.5x one
 (bench/autolabel_speed.md). Two chunks rendered at once, each on one thread, keep both cores busy
 without that synchronisation. The kernels release Python's GIL while they run.
 
-Same numbers: each thread sums its chunks' gradients in chunk order and the caller adds the
-threads' sums in thread order, so a run is deterministic for a given thread count; against one
-thread the gradients differ by float round-off only (the summation order).
+Same numbers: each chunk's gradients are computed on their own (``torch.autograd.grad``) and
+added to the parameters in chunk order, which is the order in which one thread's
+``backward()`` calls accumulate them, so the result does not depend on the threads: the same
+floats as one thread running the chunks one after another with one intra-op thread.
 """
 
 from __future__ import annotations
@@ -42,18 +43,17 @@ def chunk_workers(requested: int | None, chunks: int, device: torch.device | str
     return max(1, min(wanted, chunks))
 
 
-def map_in_threads(work: Callable[[Sequence[Item]], Result], items: Sequence[Item],
+def map_in_threads(work: Callable[[Item], Result], items: Sequence[Item],
                    workers: int) -> list[Result]:
-    """``work`` on ``workers`` interleaved groups of ``items`` (group ``k`` = items ``k``,
-    ``k + workers``, ...), each group on its own thread with one intra-op thread; results in
-    group order. The process's intra-op thread count is restored afterwards.
+    """``[work(item) for item in items]``, on ``workers`` threads with one intra-op thread each
+    (each thread takes the next item when it is free, so uneven chunks balance); results in
+    item order. The process's intra-op thread count is restored afterwards.
     """
-    groups = [items[start::workers] for start in range(workers)]
     if workers == 1:
-        return [work(groups[0])]
+        return [work(item) for item in items]
     threads_before = torch.get_num_threads()
     try:
-        return list(_pool(workers).map(work, groups))
+        return list(_pool(workers).map(work, items))
     finally:
         # a worker's set_num_threads(1) also sets the count that new threads start with
         torch.set_num_threads(threads_before)
@@ -72,15 +72,13 @@ def _pool(workers: int) -> ThreadPoolExecutor:
     return _POOLS[workers]
 
 
-def add_gradients(parameters: Sequence[Tensor], partial: Sequence[Sequence[Tensor | None]]) -> None:
-    """Add ``partial[k][i]`` (the gradients of group ``k``; None where the group's loss does not
-    reach parameter ``i``) to ``parameters[i].grad``, groups in order."""
+def add_gradients(parameters: Sequence[Tensor],
+                  per_item: Sequence[Sequence[Tensor | None]]) -> None:
+    """Add ``per_item[k][i]`` (item ``k``'s gradient of parameter ``i``; None where its loss
+    does not reach it) to ``parameters[i].grad``, items in order: as ``backward()`` item after
+    item would."""
     for index, parameter in enumerate(parameters):
-        total = None
-        for group in partial:
-            gradient = group[index]
+        for gradients in per_item:
+            gradient = gradients[index]
             if gradient is not None:
-                total = gradient if total is None else total + gradient
-        if total is None:
-            continue
-        parameter.grad = total if parameter.grad is None else parameter.grad + total
+                parameter.grad = gradient if parameter.grad is None else parameter.grad + gradient

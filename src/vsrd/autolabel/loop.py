@@ -302,8 +302,9 @@ def backward_rendered_in_chunks(
     all rays for the eikonal mean. Returns the terms' values (detached; those of
     :func:`loss_terms` on all rays up to round-off). With ``render.chunk_threads`` above 1 (by
     default the process's intra-op threads), the chunks run on that many CPU threads at once
-    (:mod:`vsrd.autolabel.chunk_threads`): each thread sums its chunks' gradients, and the sums
-    are added to the parameters' ``.grad`` in thread order.
+    (:mod:`vsrd.autolabel.chunk_threads`): each chunk's gradients are computed on their own and
+    added to the parameters' ``.grad`` in chunk order, as one thread's ``backward()`` calls
+    would.
     """
     losses = config.losses
     distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
@@ -336,24 +337,17 @@ def backward_rendered_in_chunks(
         return {"silhouette": silhouette, "eikonal": eikonal}
     parameters = [parameter for parameter in scene.parameters() if parameter.requires_grad]
 
-    def render_group(group: list[slice]) -> tuple[list[Tensor | None], Tensor, Tensor]:
-        """One thread's chunks: their gradients and terms, summed in chunk order."""
-        sums: list[Tensor | None] = [None] * len(parameters)
-        silhouette = eikonal = projected.new_zeros(())
-        for rows in group:
-            loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
-            silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
-            gradients = torch.autograd.grad(loss, parameters, retain_graph=True,
-                                            allow_unused=True)
-            sums = [g if s is None else s if g is None else s + g
-                    for s, g in zip(sums, gradients)]
-        return sums, silhouette, eikonal
+    def render_chunk(rows: slice) -> tuple[tuple[Tensor | None, ...], Tensor, Tensor]:
+        """One chunk's gradients of its share of the loss, and its terms."""
+        loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
+        gradients = torch.autograd.grad(loss, parameters, retain_graph=True, allow_unused=True)
+        return gradients, chunk_silhouette, chunk_eikonal
 
-    results = map_in_threads(render_group, chunks, workers)
-    add_gradients(parameters, [sums for sums, _, _ in results])
+    results = map_in_threads(render_chunk, chunks, workers)
+    add_gradients(parameters, [gradients for gradients, _, _ in results])
     silhouette = eikonal = projected.new_zeros(())
-    for _, group_silhouette, group_eikonal in results:
-        silhouette, eikonal = silhouette + group_silhouette, eikonal + group_eikonal
+    for _, chunk_silhouette, chunk_eikonal in results:
+        silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
     return {"silhouette": silhouette, "eikonal": eikonal}
 
 

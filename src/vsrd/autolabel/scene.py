@@ -6,7 +6,6 @@ Frame: the target's gravity-aligned frame; metres. Rays come in that frame with 
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
@@ -419,31 +418,23 @@ class SilhouetteScene(nn.Module):
         union = soft_union if soft else hard_union
         reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
 
-        def coarse_sdf(chunks: Sequence[slice]) -> list[Tensor]:
-            """The scene SDF at the coarse distances of each chunk's rays."""
-            sdf_chunks = []
-            with torch.no_grad():
-                for rows in chunks:
-                    points = (origins[rows, None, :]
-                              + coarse[rows, :, None] * directions[rows, None, :])
-                    chunk_poses = None if poses is None else poses.rows(rows)
-                    if reach is None:
-                        instance_sdf = self.instance_sdf(points, use_residual, residual_margin,
-                                                         poses=chunk_poses,
-                                                         residual_reach=reach_m)
-                    else:
-                        instance_sdf = self.reachable_instance_sdf(points, reach[rows],
-                                                                   chunk_poses)
-                    sdf_chunks.append(union(instance_sdf, temperature)[0])
-            return sdf_chunks
+        def coarse_sdf(rows: slice) -> Tensor:
+            """The scene SDF at the coarse distances of the chunk's rays."""
+            with torch.no_grad():  # grad mode is per thread
+                points = (origins[rows, None, :]
+                          + coarse[rows, :, None] * directions[rows, None, :])
+                chunk_poses = None if poses is None else poses.rows(rows)
+                if reach is None:
+                    instance_sdf = self.instance_sdf(points, use_residual, residual_margin,
+                                                     poses=chunk_poses, residual_reach=reach_m)
+                else:
+                    instance_sdf = self.reachable_instance_sdf(points, reach[rows], chunk_poses)
+                return union(instance_sdf, temperature)[0]
 
         chunks = ray_chunks(origins.shape[0], ray_chunk)
-        workers = max(1, min(chunk_threads, len(chunks)))
-        # group k holds chunks k, k + workers, ...: put them back in ray order
-        groups = map_in_threads(coarse_sdf, chunks, workers)
-        in_order = [groups[index % workers][index // workers] for index in range(len(chunks))]
+        sdf_chunks = map_in_threads(coarse_sdf, chunks, max(1, min(chunk_threads, len(chunks))))
         with torch.no_grad():
-            sdf = torch.cat(in_order)
+            sdf = torch.cat(sdf_chunks)
             alpha = rendering.neus_alpha(sdf[:, :-1], sdf[:, 1:], std)
             weights = rendering.weights_from_alpha(alpha)
             fine = rendering.sample_pdf(
