@@ -167,8 +167,9 @@ class RenderConfig:
     chunk_threads: int | None = None
     """CPU threads rendering ``ray_chunk`` chunks side by side, one intra-op thread each
     (:mod:`vsrd.autolabel.chunk_threads`); None = the process's intra-op threads
-    (``--threads``), 1 = one chunk after another. Speed only: the gradients are those of one
-    thread up to float round-off (summation order). Ignored off the CPU and without chunks."""
+    (``--threads``), 1 = one chunk after another. Speed only: the same floats as one thread
+    rendering the chunks in turn (each chunk's gradients are added in chunk order). Ignored off
+    the CPU and without chunks."""
 
 
 @dataclass(frozen=True)

@@ -43,8 +43,8 @@ RESULT_NEUTRAL = {
 """Configuration fields that change memory and speed only, not the labels (beyond float
 round-off), each with a test of which old and new values are interchangeable: a resume may
 differ there. ``render.ray_chunk`` back-propagates the same loss in pieces (losses equal to
-4e-6 relative), ``render.chunk_threads`` several pieces at once (the gradients summed in
-another order); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
+4e-6 relative), ``render.chunk_threads`` several pieces at once (the same floats as one
+thread); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
 4e-8 m (bench/autolabel_speed.md)."""
 
 _ABSENT = object()
