@@ -34,23 +34,36 @@ class DrivingScene:
     view_yaw: torch.Tensor
 
 
-def driving_scene(project=None) -> DrivingScene:
-    """The scene, its mask boxes ``project(view_centre, size, view_yaw, aligned_to_view,
-    intrinsics, image_size, near)`` (default: the boxes' own 2D boxes per view)."""
+def views_of_cars(truth, size, yaw, speed, yaw_rate, moving, dt,
+                  project=None) -> tuple[TargetViews, torch.Tensor, torch.Tensor]:
+    """Views of cars (true target-time ``truth`` centres (N, 3), ``size`` (N, 3), ``yaw`` (N,),
+    ``speed`` m/s, ``yaw_rate`` rad/s, ``moving`` flags) from a camera driving forward at 10
+    m/s, one view per time offset ``dt`` (s, view 0 the target); mask boxes from ``project``
+    (default: the boxes' own 2D boxes per view). Returns the views and the cars' boxes at each
+    view's time (``view_centre`` (V, N, 3), ``view_yaw`` (V, N))."""
     project = project_boxes_per_view if project is None else project
-    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
+    aligned_to_view = torch.eye(4).repeat(len(dt), 1, 1)
     aligned_to_view[:, 2, 3] = -10.0 * dt
-    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
-    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
-    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([0.0, 9.0]),
-                                           torch.zeros(2), torch.tensor([False, True]), dt,
+    view_centre, view_yaw = boxes_at_views(truth, size, yaw, speed, yaw_rate, moving, dt,
                                            CAMERA_HEIGHT)
     mask_boxes, visible = project(view_centre, size, view_yaw, aligned_to_view, INTRINSICS,
                                   IMAGE_SIZE, 0.1)
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    views = TargetViews(frames=tuple(range(len(dt))), instance_ids=tuple(range(1, len(truth) + 1)),
+                        intrinsics=INTRINSICS, image_size=IMAGE_SIZE,
+                        aligned_to_camera=torch.eye(3), aligned_to_view=aligned_to_view,
+                        mask_boxes=mask_boxes, mask_visible=visible, instance_sdfs=None,
+                        timestamps=dt)
+    return views, view_centre, view_yaw
+
+
+def driving_scene(project=None) -> DrivingScene:
+    """The scene, its mask boxes ``project(view_centre, size, view_yaw, aligned_to_view,
+    intrinsics, image_size, near)`` (default: the boxes' own 2D boxes per view)."""
+    dt = torch.tensor([0.0, -0.4, -0.3, -0.2, -0.1, 0.1, 0.2, 0.3, 0.4])
+    size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
+    truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 14.0], [2.0, CAMERA_HEIGHT - 0.8, 18.0]])
+    yaw = torch.tensor([-math.pi / 2, -math.pi / 2])
+    views, view_centre, view_yaw = views_of_cars(
+        truth, size, yaw, torch.tensor([0.0, 9.0]), torch.zeros(2), torch.tensor([False, True]),
+        dt, project)
     return DrivingScene(views, truth, size, yaw, view_centre, view_yaw)

@@ -7,12 +7,10 @@ import dataclasses
 import math
 
 import torch
-from driving_scene import CAMERA_HEIGHT, IMAGE_SIZE, INTRINSICS
+from driving_scene import CAMERA_HEIGHT, views_of_cars
 
 from vsrd.autolabel.config import MotionConfig, fast_preset
-from vsrd.autolabel.motion import boxes_at_views, project_boxes_per_view
 from vsrd.autolabel.motion_decision import decide_motion
-from vsrd.autolabel.views import TargetViews
 
 
 def _slow_oncoming_scene():
@@ -20,20 +18,11 @@ def _slow_oncoming_scene():
     20 m ahead; a car is parked 4 m right at the same depth. Nine views from -0.8 s to +0.8 s
     (view 0 at 0 s); masks = the boxes' own 2D boxes."""
     dt = torch.tensor([0.0, -0.8, -0.6, -0.4, -0.2, 0.2, 0.4, 0.6, 0.8])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
-    aligned_to_view[:, 2, 3] = -10.0 * dt
     size = torch.tensor([[4.6, 2.0, 1.9], [4.2, 1.5, 1.8]])
     truth = torch.tensor([[-3.5, CAMERA_HEIGHT - 1.0, 20.0], [4.0, CAMERA_HEIGHT - 0.75, 20.0]])
     yaw = torch.tensor([math.pi / 2, -math.pi / 2])  # the van heads towards the camera
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([2.4, 0.0]),
-                                           torch.zeros(2), torch.tensor([True, False]), dt,
-                                           CAMERA_HEIGHT)
-    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
-                                                 INTRINSICS, IMAGE_SIZE, 0.1)
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    views, _, _ = views_of_cars(truth, size, yaw, torch.tensor([2.4, 0.0]), torch.zeros(2),
+                                torch.tensor([True, False]), dt)
     return views, (truth, size, yaw)
 
 

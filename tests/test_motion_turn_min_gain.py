@@ -6,12 +6,11 @@ import dataclasses
 import math
 
 import torch
-from driving_scene import CAMERA_HEIGHT, IMAGE_SIZE, INTRINSICS
+from driving_scene import CAMERA_HEIGHT, views_of_cars
 
 from vsrd.autolabel.config import MotionConfig, fast_preset
-from vsrd.autolabel.motion import MotionParameters, boxes_at_views, project_boxes_per_view
+from vsrd.autolabel.motion import MotionParameters
 from vsrd.autolabel.motion_decision import motion_start
-from vsrd.autolabel.views import TargetViews
 
 
 def _two_moving_cars():
@@ -19,20 +18,11 @@ def _two_moving_cars():
     ahead), car 2 turns at 0.35 rad/s at 6 m/s (4 m right, 20 m ahead). Nine views from -0.8 s to
     +0.8 s; masks = the boxes' own 2D boxes."""
     dt = torch.tensor([0.0, -0.8, -0.6, -0.4, -0.2, 0.2, 0.4, 0.6, 0.8])
-    aligned_to_view = torch.eye(4).repeat(9, 1, 1)
-    aligned_to_view[:, 2, 3] = -10.0 * dt
     size = torch.tensor([[4.2, 1.5, 1.8], [4.4, 1.6, 1.8]])
     truth = torch.tensor([[-4.0, CAMERA_HEIGHT - 0.75, 16.0], [4.0, CAMERA_HEIGHT - 0.8, 20.0]])
     yaw = torch.tensor([-math.pi / 2, -math.pi / 2 + 0.3])
-    view_centre, view_yaw = boxes_at_views(truth, size, yaw, torch.tensor([8.0, 6.0]),
-                                           torch.tensor([0.0, 0.35]),
-                                           torch.ones(2, dtype=torch.bool), dt, CAMERA_HEIGHT)
-    mask_boxes, visible = project_boxes_per_view(view_centre, size, view_yaw, aligned_to_view,
-                                                 INTRINSICS, IMAGE_SIZE, 0.1)
-    views = TargetViews(frames=tuple(range(9)), instance_ids=(1, 2), intrinsics=INTRINSICS,
-                        image_size=IMAGE_SIZE, aligned_to_camera=torch.eye(3),
-                        aligned_to_view=aligned_to_view, mask_boxes=mask_boxes,
-                        mask_visible=visible, instance_sdfs=None, timestamps=dt)
+    views, _, _ = views_of_cars(truth, size, yaw, torch.tensor([8.0, 6.0]),
+                                torch.tensor([0.0, 0.35]), torch.ones(2, dtype=torch.bool), dt)
     return views, (truth, size, yaw)
 
 
