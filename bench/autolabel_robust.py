@@ -118,6 +118,8 @@ CONFIGS = {
     "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
     "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
     "new-static+ids+cut": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2, cut_edge_px=3),
+    "new-static+ids+cut+outliers": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.25),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),

@@ -307,6 +307,18 @@ class RobustConfig:
     less certain; bounds let a wrong box through). 0.25 chosen on the exact and segmenter + pose
     runs of the 2026-12-18 evening round by rescoring their boxes offline (Spearman 0.62 / 0.73
     at 0 -> 0.72 / 0.73)."""
+    track_outlier_growth: float = 0.0
+    """Source views whose mask of an instance is an outlier of its own track (box width or
+    height more than ``1 + this`` times, and ``track_outlier_min_px`` pixels more than, the
+    Theil-Sen trend of the same id's boxes in the other optimisation views within
+    ``track_outlier_window`` frames: a merge that swallowed a neighbour;
+    :func:`vsrd.autolabel.robust.track_outlier_views`) are unknown for that instance: no
+    projection term there, silhouette weight 0 for it in that view. Logged at WARNING and listed
+    in the record (``track_outlier_views``). 0 = off (every mask counts)."""
+    track_outlier_window: int = 8
+    """...the neighbouring views' reach, in frames."""
+    track_outlier_min_px: float = 4.0
+    """...and the smallest growth in pixels that counts."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

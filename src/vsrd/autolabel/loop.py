@@ -53,6 +53,7 @@ from vsrd.autolabel.robust import (
     project_mask_boxes,
     robust_projection_loss,
     silhouette_ray_weights,
+    track_outlier_views,
     weighted_silhouette_loss,
 )
 from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene, ray_chunks
@@ -80,6 +81,8 @@ class OptimisedBoxes:
             along its heading (m/s, >= 0; ``yaw`` then faces the direction of travel) and yaw
             rate (rad/s); a moving box's ``centre`` rests on the ground. None: static world.
         view_times: the optimisation views' times relative to the target (s), for tracks.
+        unknown_views: per instance id, the source frames whose mask was set aside as a track
+            outlier (``RobustConfig.track_outlier_growth``); None when none was.
     """
 
     instance_ids: tuple[int, ...]
@@ -95,6 +98,7 @@ class OptimisedBoxes:
     speed: np.ndarray | None = None
     yaw_rate: np.ndarray | None = None
     view_times: np.ndarray | None = None
+    unknown_views: dict[int, list[int]] | None = None
 
 
 def cosine_anneal(start: float, end: float, progress: float) -> float:
@@ -225,6 +229,7 @@ def silhouette_targets(
         projected.detach(), compared_mask_boxes(projected, views, instance_of_box),
         views.mask_visible[:, instance_of_box], batch.views, views.image_size, config.robust,
         huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
+        unknown=None if views.unknown is None else views.unknown[:, instance_of_box],
     )
     return batch.targets[:, instance_of_box], weights
 
@@ -247,6 +252,8 @@ def loss_terms(
     zero = projected.new_zeros(())
     mask_boxes = compared_mask_boxes(projected, views, instance_of_box)
     mask_visible = views.mask_visible[:, instance_of_box]
+    if views.unknown is not None:  # track outliers: no projection term there
+        mask_visible = mask_visible & ~views.unknown[:, instance_of_box]
     project_loss = projection_loss if robust.view_weighting == "none" else (
         lambda *args, **kwargs: robust_projection_loss(*args, config=robust, **kwargs))
     terms = {
@@ -382,6 +389,7 @@ def optimise_target(
     if config.losses.use_silhouette and views.instance_sdfs is None:
         raise ValueError("the silhouette loss needs views loaded with with_sdfs=True")
     parts = components if components is not None else components_for(config)
+    views = with_track_outliers(views, config)
     boxes_per_view, render = MOTION_MODELS[parts.motion], RENDERERS[parts.renderer]
     should_stop = STOPPING_RULES[parts.stopping](config)
     optim = config.optim
@@ -470,4 +478,38 @@ def optimise_target(
         speed=None if motion_out is None else motion_out.speed,
         yaw_rate=None if motion_out is None else motion_out.yaw_rate,
         view_times=None if views.timestamps is None else views.timestamps.cpu().double().numpy(),
+        unknown_views=unknown_view_frames(views),
     )
+
+
+def with_track_outliers(views: TargetViews, config: AutolabelConfig) -> TargetViews:
+    """``views`` with ``unknown`` set to the source views whose mask is an outlier of its
+    instance's track (``config.robust.track_outlier_growth``;
+    :func:`~vsrd.autolabel.robust.track_outlier_views`; the target view 0 is never set aside),
+    logged at WARNING; ``views`` itself when that is off or nothing is flagged."""
+    robust = config.robust
+    if robust.track_outlier_growth <= 0:
+        return views
+    flagged = track_outlier_views(views.frames, views.mask_boxes.cpu(), views.mask_visible.cpu(),
+                                  robust.track_outlier_growth, robust.track_outlier_window,
+                                  robust.track_outlier_min_px)
+    flagged[0] = False
+    if not bool(flagged.any()):
+        return views
+    for column in flagged.any(dim=0).nonzero().flatten().tolist():
+        frames = [views.frames[v] for v in flagged[:, column].nonzero().flatten().tolist()]
+        log.warning(
+            "target frame %d: instance %d's mask is a track outlier (box grown beyond its "
+            "neighbouring views') in %d source view(s) (frames %s): unknown there",
+            views.frames[0], views.instance_ids[column], len(frames), ", ".join(map(str, frames)))
+    return dataclasses.replace(views, unknown=flagged.to(views.mask_visible.device))
+
+
+def unknown_view_frames(views: TargetViews) -> dict[int, list[int]] | None:
+    """Per instance id, the frames of the views where its mask is unknown (``views.unknown``);
+    None when none is."""
+    if views.unknown is None:
+        return None
+    unknown = views.unknown.cpu()
+    return {views.instance_ids[n]: [views.frames[v] for v in unknown[:, n].nonzero().flatten().tolist()]
+            for n in range(unknown.shape[1]) if bool(unknown[:, n].any())}

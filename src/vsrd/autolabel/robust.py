@@ -404,13 +404,15 @@ def silhouette_ray_weights(
     config: RobustConfig,
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
+    unknown: Bool[Tensor, "V N"] | None = None,
 ) -> Float[Tensor, "R N"] | None:
     """Per ray and instance (columns already matched to the boxes), the weight of its silhouette
     BCE: 0 where the instance's silhouette in the ray's view is unknown
-    (:func:`silhouette_known`), else 1, times the view's robust projection weight where
+    (:func:`silhouette_known`, or ``unknown``: masks set aside as track outliers,
+    :func:`track_outlier_views`), else 1, times the view's robust projection weight where
     ``silhouette_view_weights`` is on (a view without the instance's mask, but where it would
-    be seen, keeps weight 1: its evidence is absence). None when neither piece is on."""
-    if not (config.missing_mask_unknown or config.silhouette_view_weights):
+    be seen, keeps weight 1: its evidence is absence). None when no piece is on."""
+    if not (config.missing_mask_unknown or config.silhouette_view_weights or unknown is not None):
         return None
     with torch.no_grad():
         valid = (projected[..., 2] > projected[..., 0]) & (projected[..., 3] > projected[..., 1])
@@ -420,6 +422,8 @@ def silhouette_ray_weights(
             residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
             view_weights = robust_view_weights(residual, mask_visible, config)
             weights = weights * torch.where(mask_visible, view_weights, torch.ones_like(view_weights))
+        if unknown is not None:
+            weights = weights * (~unknown).to(weights.dtype)
         return weights[ray_views]
 
 
@@ -436,3 +440,71 @@ def weighted_silhouette_loss(
         True
     """
     return silhouette_loss_part(rendered, targets, weights, weights.sum().clamp(min=1e-9))
+
+
+def track_outlier_views(
+    frames: tuple[int, ...],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    growth: float,
+    window: int = 8,
+    min_growth_px: float = 4.0,
+) -> Bool[Tensor, "V N"]:
+    """Views whose mask of an instance is an outlier of that instance's own track: its box
+    suddenly wider or taller than the same id's boxes in the neighbouring views (a merge that
+    swallowed a neighbour, ``RobustConfig.track_outlier_growth``).
+
+    For each instance and visible view ``v``, the other visible views within ``window`` frames
+    give a robust trend (Theil-Sen line over frame number, at least 2 of them) of the log box
+    width and of the log box height (pixel counts ``x2 - x1 + 1``); ``v`` is an outlier where
+    its width or height exceeds the trend's value at its frame by more than the factor
+    ``1 + growth`` and by more than ``min_growth_px`` pixels. Only growth is flagged (a mask cut
+    short by an occluder is handled as a bound, :func:`bounded_mask_boxes`).
+
+    Args:
+        frames: (V,) frame number of each view (any order).
+        mask_boxes: (V, N, 4) tight mask boxes, pixels.
+        mask_visible: (V, N).
+
+    Returns:
+        (V, N) bool, False where not visible.
+
+    Example:
+        >>> widths = [40, 42, 44, 90, 48, 50]       # view 3 swallowed a neighbour
+        >>> boxes = torch.tensor([[[0.0, 0.0, w - 1.0, 29.0]] for w in widths])
+        >>> track_outlier_views((0, 2, 4, 6, 8, 10), boxes, torch.ones(6, 1, dtype=torch.bool),
+        ...                     0.25)[:, 0].tolist()
+        [False, False, False, True, False, False]
+    """
+    flagged = torch.zeros_like(mask_visible)
+    if growth <= 0:
+        return flagged
+    frame = np.asarray(frames, dtype=np.float64)
+    boxes = mask_boxes.detach().cpu().double().numpy()
+    visible = mask_visible.cpu().numpy()
+    sides = np.stack([boxes[..., 2] - boxes[..., 0] + 1, boxes[..., 3] - boxes[..., 1] + 1], -1)
+    logs = np.log(np.clip(sides, 1.0, None))
+    limit = np.log1p(growth)
+    for n in range(visible.shape[1]):
+        seen = np.flatnonzero(visible[:, n])
+        for v in seen:
+            near = seen[(seen != v) & (np.abs(frame[seen] - frame[v]) <= window)]
+            if len(near) < 2:
+                continue
+            for side in range(2):
+                trend = theil_sen_at(frame[near], logs[near, n, side], frame[v])
+                excess = logs[v, n, side] - trend
+                if excess > limit and sides[v, n, side] - np.exp(trend) > min_growth_px:
+                    flagged[v, n] = True
+    return flagged
+
+
+def theil_sen_at(x: np.ndarray, y: np.ndarray, at: float) -> float:
+    """The Theil-Sen line through ``(x, y)`` (median pairwise slope, median intercept) at
+    ``at``; the median of ``y`` when all ``x`` are equal. ``x``, ``y``: (K,), K >= 1."""
+    dx = x[:, None] - x[None, :]
+    pairs = np.triu(np.ones(dx.shape, dtype=bool), 1) & (dx != 0)
+    if not pairs.any():
+        return float(np.median(y))
+    slope = float(np.median(((y[:, None] - y[None, :])[pairs]) / dx[pairs]))
+    return float(np.median(y - slope * x) + slope * at)

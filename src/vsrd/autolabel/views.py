@@ -54,6 +54,9 @@ class TargetViews:
             frame), for a motion model; None only for hand-built views.
         mask_edge_cuts: (V, N, 4) whether each mask box edge is cut by a nearer car's mask
             (:func:`vsrd.autolabel.robust.mask_edge_cuts`), or None when not computed.
+        unknown: (V, N) masks treated as unknown for their instance (no projection term, no
+            silhouette supervision of that instance there; ``RobustConfig.track_outlier_growth``),
+            or None when none are.
     """
 
     frames: tuple[int, ...]
@@ -67,6 +70,7 @@ class TargetViews:
     instance_sdfs: Float[Tensor, "V N H W"] | None
     timestamps: Float[Tensor, " V"] | None = None
     mask_edge_cuts: Bool[Tensor, "V N 4"] | None = None
+    unknown: Bool[Tensor, "V N"] | None = None
 
     def to(self, device: torch.device | str) -> "TargetViews":
         move = lambda tensor: None if tensor is None else tensor.to(device)  # noqa: E731
@@ -74,7 +78,7 @@ class TargetViews:
             self.frames, self.instance_ids, move(self.intrinsics), self.image_size,
             move(self.aligned_to_camera), move(self.aligned_to_view), move(self.mask_boxes),
             move(self.mask_visible), move(self.instance_sdfs), move(self.timestamps),
-            move(self.mask_edge_cuts),
+            move(self.mask_edge_cuts), move(self.unknown),
         )
 
 
