@@ -120,6 +120,11 @@ CONFIGS = {
     "new-static+ids+cut": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2, cut_edge_px=3),
     "new-static+ids+cut+outliers": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.25),
+    "new-static+ids+cut+outliers0.5": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.5),
+    "new-static+ids+cut+spikes": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.15,
+        track_outlier_spike=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),

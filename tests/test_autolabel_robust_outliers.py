@@ -6,11 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import torch
 
 from vsrd.autolabel.config import RobustConfig
 from vsrd.autolabel.loop import loss_terms, optimise_target, step_schedule, with_track_outliers
+from vsrd.autolabel.outputs import target_record
 from vsrd.autolabel.robust import track_outlier_views
+from vsrd.autolabel.run import plan_targets
 from vsrd.geometry import project_boxes
 
 from box_scene import one_thread  # noqa: F401  (autouse fixture)
@@ -90,4 +93,24 @@ def test_a_merged_source_view_is_unknown_in_the_loop(box_scene):
 
     boxes = optimise_target(damaged, on.with_steps(5))
     assert boxes.unknown_views == {clean.instance_ids[0]: [clean.frames[view]]}
+    (target,), _ = plan_targets(sequence, on)
+    record = target_record(target, boxes, np.ones(1), damaged, on)
+    assert record["track_outlier_views"] == {str(clean.instance_ids[0]): [clean.frames[view]]}
     assert optimise_target(damaged, off.with_steps(5)).unknown_views is None
+
+
+def test_with_spike_a_step_up_is_not_an_outlier_but_a_spike_is():
+    """A car seen whole from view 4 on (cut by an occluder before): a step, not a merge."""
+    boxes = approaching_track()
+    frames = tuple(range(0, 18, 2))
+    visible = torch.ones(9, 1, dtype=torch.bool)
+    step = boxes.clone()
+    step[:4, 0, 0] += 150.0  # left end hidden before view 4
+    assert bool(track_outlier_views(frames, step, visible, 0.25)[4, 0]), "growth alone flags it"
+    assert not track_outlier_views(frames, step, visible, 0.25, spike=0.1).any()
+    spiked = boxes.clone()
+    spiked[4, 0, 2] += 120.0
+    assert track_outlier_views(frames, spiked, visible, 0.25, spike=0.1)[:, 0].tolist() == [
+        v == 4 for v in range(9)]
+    assert not track_outlier_views(frames[:5], spiked[:5], visible[:5], 0.25, spike=0.1).any(), \
+        "the last view has no view after it"

@@ -319,6 +319,11 @@ class RobustConfig:
     """...the neighbouring views' reach, in frames."""
     track_outlier_min_px: float = 4.0
     """...and the smallest growth in pixels that counts."""
+    track_outlier_spike: float = 0.0
+    """> 0: only a spike counts: the grown side must also exceed that of the nearest view before
+    and of the nearest view after it by the factor ``1 + this`` (a merge comes and goes; a car
+    seen whole after an occluder or the border cut it, or one the camera nears fast, stays
+    large); 0 = any growth beyond the trend."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

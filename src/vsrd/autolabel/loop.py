@@ -492,7 +492,7 @@ def with_track_outliers(views: TargetViews, config: AutolabelConfig) -> TargetVi
         return views
     flagged = track_outlier_views(views.frames, views.mask_boxes.cpu(), views.mask_visible.cpu(),
                                   robust.track_outlier_growth, robust.track_outlier_window,
-                                  robust.track_outlier_min_px)
+                                  robust.track_outlier_min_px, robust.track_outlier_spike)
     flagged[0] = False
     if not bool(flagged.any()):
         return views

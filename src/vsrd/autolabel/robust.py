@@ -449,6 +449,7 @@ def track_outlier_views(
     growth: float,
     window: int = 8,
     min_growth_px: float = 4.0,
+    spike: float = 0.0,
 ) -> Bool[Tensor, "V N"]:
     """Views whose mask of an instance is an outlier of that instance's own track: its box
     suddenly wider or taller than the same id's boxes in the neighbouring views (a merge that
@@ -459,7 +460,11 @@ def track_outlier_views(
     width and of the log box height (pixel counts ``x2 - x1 + 1``); ``v`` is an outlier where
     its width or height exceeds the trend's value at its frame by more than the factor
     ``1 + growth`` and by more than ``min_growth_px`` pixels. Only growth is flagged (a mask cut
-    short by an occluder is handled as a bound, :func:`bounded_mask_boxes`).
+    short by an occluder is handled as a bound, :func:`bounded_mask_boxes`). With ``spike`` > 0
+    the growth must also be a spike, not a step: that side must exceed the same side of the
+    nearest visible view before *and* of the nearest after it (within ``window``) by the factor
+    ``1 + spike`` (a car seen whole after it was cut by an occluder or the image border, or one
+    the camera nears fast, stays large in the later views; a merge comes and goes).
 
     Args:
         frames: (V,) frame number of each view (any order).
@@ -491,11 +496,19 @@ def track_outlier_views(
             near = seen[(seen != v) & (np.abs(frame[seen] - frame[v]) <= window)]
             if len(near) < 2:
                 continue
+            before, after = near[frame[near] < frame[v]], near[frame[near] > frame[v]]
+            if spike > 0 and (not len(before) or not len(after)):
+                continue
             for side in range(2):
                 trend = theil_sen_at(frame[near], logs[near, n, side], frame[v])
                 excess = logs[v, n, side] - trend
-                if excess > limit and sides[v, n, side] - np.exp(trend) > min_growth_px:
-                    flagged[v, n] = True
+                if not (excess > limit and sides[v, n, side] - np.exp(trend) > min_growth_px):
+                    continue
+                if spike > 0:
+                    closest = (before[np.argmax(frame[before])], after[np.argmin(frame[after])])
+                    if min(logs[v, n, side] - logs[u, n, side] for u in closest) <= np.log1p(spike):
+                        continue
+                flagged[v, n] = True
     return flagged
 
 
