@@ -141,7 +141,9 @@ component ablation of the static cars' AP); ``new-static`` = the ``robust`` pres
 relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all three) the
 :mod:`vsrd.autolabel.tracks` pieces measured one by one; ``+cut`` = mask box edges cut by a
 nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
-per-edge view weights (2026-12-18 evening round)."""
+per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5`` /
+``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
+0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
