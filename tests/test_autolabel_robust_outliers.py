@@ -9,7 +9,6 @@ import dataclasses
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import RobustConfig
 from vsrd.autolabel.loop import loss_terms, optimise_target, step_schedule, with_track_outliers
 from vsrd.autolabel.outputs import target_record
 from vsrd.autolabel.robust import track_outlier_views

@@ -511,5 +511,5 @@ def unknown_view_frames(views: TargetViews) -> dict[int, list[int]] | None:
     if views.unknown is None:
         return None
     unknown = views.unknown.cpu()
-    return {views.instance_ids[n]: [views.frames[v] for v in unknown[:, n].nonzero().flatten().tolist()]
+    return {views.instance_ids[n]: [views.frames[int(v)] for v in unknown[:, n].nonzero().flatten()]
             for n in range(unknown.shape[1]) if bool(unknown[:, n].any())}
