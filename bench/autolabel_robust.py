@@ -118,6 +118,13 @@ CONFIGS = {
     "new-static+repair": lambda: static_robust_with(relink_max_gap=3, merge_max_gap=2, split_max_gap=2),
     "new-static+ids": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2),
     "new-static+ids+cut": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2, cut_edge_px=3),
+    "new-static+ids+cut+outliers": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.25),
+    "new-static+ids+cut+outliers0.5": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.5),
+    "new-static+ids+cut+spikes": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.15,
+        track_outlier_spike=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -134,7 +141,9 @@ component ablation of the static cars' AP); ``new-static`` = the ``robust`` pres
 relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all three) the
 :mod:`vsrd.autolabel.tracks` pieces measured one by one; ``+cut`` = mask box edges cut by a
 nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
-per-edge view weights (2026-12-18 evening round)."""
+per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5`` /
+``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
+0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
