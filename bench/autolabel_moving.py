@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, MotionConfig, fast_preset
+from vsrd.autolabel.config import AutolabelConfig, fast_preset
 from vsrd.autolabel.run import label_path, label_target, plan_targets, target_record_path
 from vsrd.autolabel.targets import spread_evenly
 from vsrd.data.export_gt import frame_ground_truth, ground_truth_masks, read_true_poses
@@ -76,6 +76,12 @@ def _wheel_contact(config: AutolabelConfig) -> AutolabelConfig:
 
 ROWS = {
     "static": lambda: dataclasses.replace(fast_preset(), motion=None),
+    # `fast` of issue 11's filing day (2026-12-15): the static world with 512 rays of 16 + 16
+    # samples (the speed round halved both since), for the issue's "1.5x today's seconds"
+    "static-issue-day-rays": lambda: dataclasses.replace(
+        fast_preset(), motion=None,
+        rays=dataclasses.replace(fast_preset().rays, rays_per_step=512),
+        render=dataclasses.replace(fast_preset().render, coarse_samples=16, fine_samples=16)),
     "motion": lambda: _with_motion(),
     "motion-ground-contact-confidence": lambda: _with_motion(confidence="ground-contact"),
     "motion-free-static-paper-confidence": lambda: _with_motion(
