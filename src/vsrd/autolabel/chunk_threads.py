@@ -15,7 +15,7 @@ floats as one thread running the chunks one after another with one intra-op thre
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from typing import TypeVar
 
@@ -26,34 +26,37 @@ Item = TypeVar("Item")
 Result = TypeVar("Result")
 
 
-def chunk_workers(requested: int | None, chunks: int, device: torch.device | str) -> int:
-    """Threads to render ``chunks`` chunks with: ``requested`` (None = the process's intra-op
-    threads, ``torch.get_num_threads()``), at most one per chunk, and 1 off the CPU (a GPU runs
-    one chunk's kernels across the whole device already).
+def chunk_workers(requested: int | None, device: torch.device | str) -> int:
+    """Threads to render chunks with: ``requested`` (None = the process's intra-op threads,
+    ``torch.get_num_threads()``), and 1 off the CPU (a GPU runs one chunk's kernels across the
+    whole device already).
 
     Example:
-        >>> chunk_workers(2, 8, "cpu"), chunk_workers(4, 3, "cpu"), chunk_workers(2, 8, "cuda")
-        (2, 3, 1)
+        >>> chunk_workers(2, "cpu"), chunk_workers(None, "cpu") == torch.get_num_threads()
+        (2, True)
+        >>> chunk_workers(2, "cuda")
+        1
     """
     if requested is not None and requested < 1:
         raise ValueError(f"chunk_threads must be a positive number of threads, got {requested}")
     if torch.device(device).type != "cpu":
         return 1
-    wanted = torch.get_num_threads() if requested is None else requested
-    return max(1, min(wanted, chunks))
+    return torch.get_num_threads() if requested is None else requested
 
 
 def map_in_threads(work: Callable[[Item], Result], items: Sequence[Item],
-                   workers: int) -> list[Result]:
-    """``[work(item) for item in items]``, on ``workers`` threads with one intra-op thread each
-    (each thread takes the next item when it is free, so uneven chunks balance); results in
-    item order. The process's intra-op thread count is restored afterwards.
+                   workers: int) -> Iterator[Result]:
+    """``work(item)`` of each item, in item order, as they are ready: on ``workers`` threads with
+    one intra-op thread each (each thread takes the next item when it is free, so uneven chunks
+    balance), or here one after another when ``workers`` is 1. The process's intra-op thread
+    count is restored once the results are consumed.
     """
     if workers == 1:
-        return [work(item) for item in items]
+        yield from (work(item) for item in items)
+        return
     threads_before = torch.get_num_threads()
     try:
-        return list(_pool(workers).map(work, items))
+        yield from _pool(workers).map(work, items)
     finally:
         # a worker's set_num_threads(1) also sets the count that new threads start with
         torch.set_num_threads(threads_before)
@@ -72,13 +75,9 @@ def _pool(workers: int) -> ThreadPoolExecutor:
     return _POOLS[workers]
 
 
-def add_gradients(parameters: Sequence[Tensor],
-                  per_item: Sequence[Sequence[Tensor | None]]) -> None:
-    """Add ``per_item[k][i]`` (item ``k``'s gradient of parameter ``i``; None where its loss
-    does not reach it) to ``parameters[i].grad``, items in order: as ``backward()`` item after
-    item would."""
-    for index, parameter in enumerate(parameters):
-        for gradients in per_item:
-            gradient = gradients[index]
-            if gradient is not None:
-                parameter.grad = gradient if parameter.grad is None else parameter.grad + gradient
+def add_gradients(parameters: Sequence[Tensor], gradients: Sequence[Tensor | None]) -> None:
+    """Add ``gradients[i]`` (None where the loss does not reach parameter ``i``) to
+    ``parameters[i].grad``, as ``backward()`` would."""
+    for parameter, gradient in zip(parameters, gradients):
+        if gradient is not None:
+            parameter.grad = gradient if parameter.grad is None else parameter.grad + gradient

@@ -42,7 +42,7 @@ from vsrd.autolabel.motion import (
 )
 from vsrd.autolabel.motion_decision import motion_start
 from vsrd.autolabel.robust import clearance_projected_boxes
-from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene, ray_chunks
+from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
 
@@ -229,7 +229,6 @@ def dense_distances(
     """The dense renderer's sample distances (metres, no gradient; the random part), the coarse
     pass ``render.ray_chunk`` rays at a time, ``render.chunk_threads`` chunks at once."""
     render = config.render
-    chunks = len(ray_chunks(origins.shape[0], render.ray_chunk))
     return scene.sample_distances(
         origins, directions, near=render.near, far=render.far,
         coarse_samples=render.coarse_samples, fine_samples=render.fine_samples,
@@ -237,7 +236,7 @@ def dense_distances(
         use_residual=schedule.residual_on, residual_margin=render.residual_margin,
         perturb=render.perturb, generator=generator, poses=poses,
         residual_cutoff=render.residual_softmin_cutoff, ray_chunk=render.ray_chunk,
-        chunk_threads=chunk_workers(render.chunk_threads, chunks, origins.device),
+        chunk_threads=chunk_workers(render.chunk_threads, origins.device),
     )
 
 

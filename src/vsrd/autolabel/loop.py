@@ -312,11 +312,10 @@ def backward_rendered_in_chunks(
     at once, so the scene's gradients accumulate and only one chunk's graph is alive. Shares:
     the (weighted) BCE sum of the chunk over the total weight of all rays; the chunk's rays over
     all rays for the eikonal mean. Returns the terms' values (detached; those of
-    :func:`loss_terms` on all rays up to round-off). With ``render.chunk_threads`` above 1 (by
-    default the process's intra-op threads), the chunks run on that many CPU threads at once
-    (:mod:`vsrd.autolabel.chunk_threads`): each chunk's gradients are computed on their own and
-    added to the parameters' ``.grad`` in chunk order, as one thread's ``backward()`` calls
-    would.
+    :func:`loss_terms` on all rays up to round-off). Each chunk's gradients are computed on their
+    own and added to the parameters' ``.grad`` in chunk order, as ``backward()`` chunk after chunk
+    would; with ``render.chunk_threads`` above 1 (by default the process's intra-op threads) the
+    chunks run on that many CPU threads at once (:mod:`vsrd.autolabel.chunk_threads`).
     """
     losses = config.losses
     distances = dense_distances(scene, origins, directions, schedule, config, generator, poses)
@@ -338,27 +337,20 @@ def backward_rendered_in_chunks(
             loss = loss + losses.eikonal_weight * chunk_eikonal
         return loss, chunk_silhouette.detach(), chunk_eikonal.detach()
 
-    workers = chunk_workers(config.render.chunk_threads, len(chunks), origins.device)
-    if workers == 1:
-        silhouette = eikonal = projected.new_zeros(())
-        for rows in chunks:
-            loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
-            silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
-            # The projection loss and the motion poses share the boxes' graph: keep it.
-            loss.backward(retain_graph=True)
-        return {"silhouette": silhouette, "eikonal": eikonal}
     parameters = [parameter for parameter in scene.parameters() if parameter.requires_grad]
 
     def render_chunk(rows: slice) -> tuple[tuple[Tensor | None, ...], Tensor, Tensor]:
-        """One chunk's gradients of its share of the loss, and its terms."""
+        """One chunk's gradients of its share of the loss, and its terms. The projection loss
+        and the motion poses share the boxes' graph: keep it."""
         loss, chunk_silhouette, chunk_eikonal = chunk_terms(rows)
         gradients = torch.autograd.grad(loss, parameters, retain_graph=True, allow_unused=True)
         return gradients, chunk_silhouette, chunk_eikonal
 
-    results = map_in_threads(render_chunk, chunks, workers)
-    add_gradients(parameters, [gradients for gradients, _, _ in results])
+    workers = chunk_workers(config.render.chunk_threads, origins.device)
     silhouette = eikonal = projected.new_zeros(())
-    for _, chunk_silhouette, chunk_eikonal in results:
+    for gradients, chunk_silhouette, chunk_eikonal in map_in_threads(render_chunk, chunks,
+                                                                     workers):
+        add_gradients(parameters, gradients)  # in chunk order, one chunk's at a time
         silhouette, eikonal = silhouette + chunk_silhouette, eikonal + chunk_eikonal
     return {"silhouette": silhouette, "eikonal": eikonal}
 

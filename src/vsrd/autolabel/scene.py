@@ -431,8 +431,8 @@ class SilhouetteScene(nn.Module):
                     instance_sdf = self.reachable_instance_sdf(points, reach[rows], chunk_poses)
                 return union(instance_sdf, temperature)[0]
 
-        chunks = ray_chunks(origins.shape[0], ray_chunk)
-        sdf_chunks = map_in_threads(coarse_sdf, chunks, max(1, min(chunk_threads, len(chunks))))
+        sdf_chunks = list(map_in_threads(coarse_sdf, ray_chunks(origins.shape[0], ray_chunk),
+                                         chunk_threads))
         with torch.no_grad():
             sdf = torch.cat(sdf_chunks)
             alpha = rendering.neus_alpha(sdf[:, :-1], sdf[:, 1:], std)
