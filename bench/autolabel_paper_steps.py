@@ -4,7 +4,8 @@ cutoff (``RenderConfig.residual_softmin_cutoff``), side by side in one process.
 Usage::
 
     python bench/autolabel_paper_steps.py [--cars 8] [--views 17] [--steps 20] [--at 1000 2500] \
-        [--cutoffs none 20] [--ray-chunks none 125] [--threads 1] [--json /tmp/vsrd-paper-steps.json]
+        [--cutoffs none 20] [--ray-chunks none 125] [--chunk-threads 1] [--compiled off on] \
+        [--threads 1] [--json /tmp/vsrd-paper-steps.json]
 
 The scene is ``bench/autolabel_scaling.py``'s (``--cars`` cuboid cars in two parked rows,
 ``--views`` cameras, the target in the middle, full resolution, masks = projected hulls). The
@@ -42,7 +43,8 @@ from vsrd.autolabel.config import paper_preset  # noqa: E402
 
 
 def run(views, cars: int, at: int, steps: int, cutoff: float | None,
-        ray_chunk: int | None = None, chunk_threads: int | None = 1) -> dict:
+        ray_chunk: int | None = None, chunk_threads: int | None = 1,
+        compiled: bool = False) -> dict:
     """``1 + steps`` paper steps from the schedule of step ``at``; per-step seconds and losses."""
     centres, yaws = car_boxes(cars)
     start = (torch.tensor(centres + np.array([0.2, 0.0, 0.0]), dtype=torch.float32),
@@ -51,7 +53,8 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
     base = paper_preset()
     config = dataclasses.replace(
         base, render=dataclasses.replace(base.render, residual_softmin_cutoff=cutoff,
-                                         ray_chunk=ray_chunk, chunk_threads=chunk_threads),
+                                         ray_chunk=ray_chunk, chunk_threads=chunk_threads,
+                                         compiled_residual=compiled),
         optim=dataclasses.replace(base.optim, log_every=1))
     wall, cpu, faults = [], [], []
 
@@ -76,6 +79,7 @@ def run(views, cars: int, at: int, steps: int, cutoff: float | None,
         loop.step_schedule = schedule
     wall_steps, cpu_steps = np.diff(wall)[1:], np.diff(cpu)[1:]
     return {"at": at, "cutoff": cutoff, "ray_chunk": ray_chunk, "chunk_threads": chunk_threads,
+            "compiled_residual": compiled,
             "steps": len(wall_steps),
             "wall_s_per_step": float(wall_steps.mean()), "cpu_s_per_step": float(cpu_steps.mean()),
             "wall_s_of_each_step": [round(float(s), 3) for s in wall_steps],
@@ -100,6 +104,8 @@ def main() -> None:
                         help="render.ray_chunk values to compare (none = all rays at once)")
     parser.add_argument("--chunk-threads", nargs="+", default=["1"],
                         help="render.chunk_threads values to compare (auto = the --threads)")
+    parser.add_argument("--compiled", nargs="+", default=["off"], choices=["off", "on"],
+                        help="render.compiled_residual values to compare (paper: on)")
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--json", type=Path, default=Path("/tmp/vsrd-paper-steps.json"))
     args = parser.parse_args()
@@ -108,15 +114,16 @@ def main() -> None:
     rows = []
     for at in args.at:
         for text in args.cutoffs:
-            for chunk_text, threads_text in itertools.product(args.ray_chunks,
-                                                              args.chunk_threads):
+            for chunk_text, threads_text, compiled_text in itertools.product(
+                    args.ray_chunks, args.chunk_threads, args.compiled):
                 cutoff = None if text == "none" else float(text)
                 chunk = None if chunk_text == "none" else int(chunk_text)
                 chunk_threads = None if threads_text == "auto" else int(threads_text)
-                row = run(views, args.cars, at, args.steps, cutoff, chunk, chunk_threads)
+                row = run(views, args.cars, at, args.steps, cutoff, chunk, chunk_threads,
+                          compiled_text == "on")
                 rows.append(row)
                 print(f"step {at}+, cutoff {text}, ray chunk {chunk_text}, "
-                      f"chunk threads {threads_text}: "
+                      f"chunk threads {threads_text}, compiled {compiled_text}: "
                       f"{row['wall_s_per_step']:.2f} s wall, "
                       f"{row['cpu_s_per_step']:.2f} s CPU per step over {row['steps']} steps, "
                       f"{row['page_faults_per_step']:.0f} page faults per step, "
@@ -130,7 +137,7 @@ def main() -> None:
                 diff = max(abs(a - b) / abs(b) for a, b in zip(row["losses"], exact["losses"]))
                 row["max_relative_loss_difference"] = diff
                 print(f"  cutoff {row['cutoff']}, ray chunk {row['ray_chunk']}, chunk threads "
-                      f"{row['chunk_threads']}: losses of all steps within {diff:.1e} "
+                      f"{row['chunk_threads']}, compiled {row['compiled_residual']}: losses of all steps within {diff:.1e} "
                       f"(relative) of the first row's")
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "cars": args.cars, "views": args.views, "threads": args.threads,

@@ -256,3 +256,26 @@ def test_cuboid_sdf_second_derivatives_are_finite_inside_the_box():
     assert torch.isfinite(points.grad).all() and torch.isfinite(half_size.grad).all()
     torch.testing.assert_close(
         distances.detach(), torch.tensor([-0.8, 1.0, 0.5**0.5], dtype=torch.float64))
+
+
+def test_positional_encoding_derivatives_are_autograd_cos_and_sin_bit_for_bit():
+    """The encoding's own backward (values reused) gives autograd's numbers to the last bit, in
+    the first and the second derivative (the residual field's normal and its eikonal term)."""
+    torch.manual_seed(3)
+    x = torch.randn(50, 3)
+
+    def derivatives(encode):
+        points = x.clone().requires_grad_(True)
+        weights = torch.randn(50, 24, generator=torch.Generator().manual_seed(4))
+        value = (encode(points) * weights).sum()
+        (first,) = torch.autograd.grad(value, points, create_graph=True)
+        (second,) = torch.autograd.grad((first ** 2).sum(), points)
+        return first.detach(), second
+
+    def reference(points):
+        angles = points[..., :, None] * (torch.pi * 2.0 ** torch.arange(4.0))
+        return torch.stack([torch.cos(angles), torch.sin(angles)], dim=-1).flatten(-3)
+
+    for ours, theirs in zip(derivatives(lambda p: positional_encoding(p, 4)),
+                            derivatives(reference)):
+        assert torch.equal(ours, theirs)

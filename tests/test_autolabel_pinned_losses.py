@@ -18,6 +18,7 @@ import pytest
 import torch
 
 from box_scene import SEQUENCE, scene_config, write_box_scene
+from vsrd.autolabel import residual_kernel
 from vsrd.autolabel.config import fast_preset, paper_preset
 from vsrd.autolabel.loop import optimise_target
 from vsrd.autolabel.views import load_views
@@ -86,9 +87,23 @@ def test_paper_losses_are_pinned(box_target):
     views, small = box_target
     config = _on_small_scene(paper_preset(), small)
     assert config.optim.warmup_steps == 2
+    assert config.render.compiled_residual
     losses = _losses(optimise_target(views, config))
+    assert not residual_kernel._DISABLED, residual_kernel._DISABLED  # the compiled kernel ran
     assert [s[3] > 0 for s in losses] == [False, False, True, True, True, True]
     torch.testing.assert_close(torch.tensor(losses, dtype=torch.float64),
+                               torch.tensor(PAPER_TOTALS, dtype=torch.float64),
+                               rtol=2e-4, atol=1e-6)
+
+
+def test_paper_losses_are_pinned_through_autograd(box_target):
+    """The same numbers without the compiled residual kernel (autograd's double backward)."""
+    views, small = box_target
+    config = _on_small_scene(paper_preset(), small)
+    config = dataclasses.replace(config, render=dataclasses.replace(
+        config.render, compiled_residual=False))
+    torch.testing.assert_close(torch.tensor(_losses(optimise_target(views, config)),
+                                            dtype=torch.float64),
                                torch.tensor(PAPER_TOTALS, dtype=torch.float64),
                                rtol=2e-4, atol=1e-6)
 

@@ -170,6 +170,13 @@ class RenderConfig:
     (``--threads``), 1 = one chunk after another. Speed only: the same floats as one thread
     rendering the chunks in turn (each chunk's gradients are added in chunk order). Ignored off
     the CPU and without chunks."""
+    compiled_residual: bool = False
+    """Evaluate the residual field with gradients through one compiled kernel of its value and
+    point gradient (:mod:`vsrd.autolabel.residual_kernel`, ``torch.compile``) instead of
+    autograd's double backward through the MLP: the same numbers to float round-off, faster
+    (bench/autolabel_speed.md, "Compiled residual kernel"), a one-off compile of under a minute
+    per process; falls back to autograd (with a warning) where compiling fails. False = autograd
+    (the released code's way)."""
 
 
 @dataclass(frozen=True)
@@ -441,10 +448,12 @@ bench/autolabel_speed.md, "Residual cutoff over the schedule")."""
 def paper_preset() -> AutolabelConfig:
     """The released code's values (DESIGN.md), unchanged; its 1000 rays are rendered and
     back-propagated :data:`PAPER_RAY_CHUNK` at a time and a residual is skipped where its
-    soft-union weight is below e^-20 (:data:`PAPER_RESIDUAL_CUTOFF`): the same numbers to
+    soft-union weight is below e^-20 (:data:`PAPER_RESIDUAL_CUTOFF`), and the residual's double
+    backward runs as one compiled kernel (``render.compiled_residual``): the same numbers to
     float round-off, faster and leaner."""
     return AutolabelConfig(preset="paper", render=RenderConfig(
-        ray_chunk=PAPER_RAY_CHUNK, residual_softmin_cutoff=PAPER_RESIDUAL_CUTOFF))
+        ray_chunk=PAPER_RAY_CHUNK, residual_softmin_cutoff=PAPER_RESIDUAL_CUTOFF,
+        compiled_residual=True))
 
 
 def quick_preset() -> AutolabelConfig:

@@ -14,6 +14,7 @@ import torch
 from jaxtyping import Bool, Float
 from torch import Tensor, nn
 from torch.nn.utils.parametrizations import weight_norm
+from vsrd.autolabel.residual_kernel import compiled_residual
 from vsrd.geometry import to_box_local
 
 
@@ -59,8 +60,26 @@ def positional_encoding(x: Float[Tensor, "*b 3"], octaves: int) -> Float[Tensor,
     """
     frequencies = math.pi * 2.0 ** torch.arange(octaves, dtype=x.dtype, device=x.device)
     angles = x[..., :, None] * frequencies
-    encoded = torch.stack([torch.cos(angles), torch.sin(angles)], dim=-1)
-    return encoded.flatten(-3)
+    return _CosSin.apply(angles).flatten(-3)
+
+
+class _CosSin(torch.autograd.Function):
+    """``stack([cos a, sin a], -1)`` whose derivatives reuse the two values instead of computing
+    ``sin`` and ``cos`` again in every backward (the residual field's double backward asked for
+    them five times per point): the same numbers as autograd's ``cos`` and ``sin`` bit for bit,
+    and twice differentiable (the backward is written in differentiable ops on the saved values).
+    """
+
+    @staticmethod
+    def forward(ctx, angles: Tensor) -> Tensor:
+        values = torch.stack([torch.cos(angles), torch.sin(angles)], dim=-1)
+        ctx.save_for_backward(values)
+        return values
+
+    @staticmethod
+    def backward(ctx, grad: Tensor) -> Tensor:
+        (values,) = ctx.saved_tensors
+        return grad[..., 1] * values[..., 0] - grad[..., 0] * values[..., 1]
 
 
 def _logit_of_fraction(
@@ -199,6 +218,7 @@ class ResidualDistanceField(nn.Module):
         output_offset: float = 1.0,
         distinct_embeddings: bool = False,
         mirror_axis: int = 2,
+        compiled: bool = False,
     ) -> None:
         """
         Args:
@@ -209,11 +229,15 @@ class ResidualDistanceField(nn.Module):
                 random embedding; True: an independent random embedding each.
             mirror_axis: local axis whose sign the field ignores (2 = width, the left-right
                 symmetry of a car; 0 would mirror front and back).
+            compiled: evaluate the MLP with gradients through the compiled kernel of
+                :mod:`vsrd.autolabel.residual_kernel` (the same numbers to float round-off,
+                faster where the renderer takes the point gradient and back-propagates it).
         """
         super().__init__()
         if mirror_axis not in (0, 1, 2):
             raise ValueError(f"mirror_axis must be 0, 1 or 2, got {mirror_axis}")
         self.mirror_axis = mirror_axis
+        self.compiled = compiled
         self.octaves = octaves
         self.distance_scale = distance_scale
         self.output_offset = output_offset
@@ -242,7 +266,7 @@ class ResidualDistanceField(nn.Module):
         """Residual distances (metres, in (0, 1)) of ``P`` box-local points for each instance."""
         weights = self.field_weights()
         residuals = [
-            self._instance_field(local_points[index], weights[index])
+            self._field(local_points[index], weights[index])
             for index in range(local_points.shape[0])
         ]
         return torch.stack(residuals, dim=0)
@@ -260,9 +284,21 @@ class ResidualDistanceField(nn.Module):
         values = []
         for index in range(local_points.shape[0]):
             selected = point_index[instance_index == index]
-            values.append(self._instance_field(local_points[index, selected], weights[index]))
+            values.append(self._field(local_points[index, selected], weights[index]))
         residuals = torch.zeros(mask.shape, dtype=local_points.dtype, device=local_points.device)
         return residuals.index_put((instance_index, point_index), torch.cat(values))
+
+    def _field(
+        self, local_points: Float[Tensor, "P 3"], weights: Float[Tensor, " W"]
+    ) -> Float[Tensor, " P"]:
+        """One instance's residual at its box-local points, compiled or by autograd."""
+        if not self.compiled:
+            return self._instance_field(local_points, weights)
+        return compiled_residual(
+            local_points, weights, self._instance_field, layers=tuple(self.field_layers),
+            octaves=self.octaves, distance_scale=self.distance_scale,
+            output_offset=self.output_offset, mirror_axis=self.mirror_axis,
+        )
 
     def _instance_field(
         self, local_points: Float[Tensor, "P 3"], weights: Float[Tensor, " W"]

@@ -136,6 +136,7 @@ def build_scene(
             field_hidden_layers=r.field_hidden_layers, octaves=r.octaves,
             distance_scale=r.distance_scale, output_offset=r.output_offset,
             distinct_embeddings=r.distinct_embeddings,
+            compiled=config.render.compiled_residual,
         )
     return SilhouetteScene(boxes, residual, motion)
 

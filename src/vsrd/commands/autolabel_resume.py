@@ -37,6 +37,7 @@ def _exact_enough_cutoff(value: object) -> bool:
 RESULT_NEUTRAL = {
     "render.ray_chunk": lambda old, new: True,
     "render.chunk_threads": lambda old, new: True,
+    "render.compiled_residual": lambda old, new: True,
     "render.residual_softmin_cutoff":
         lambda old, new: _exact_enough_cutoff(old) and _exact_enough_cutoff(new),
 }
@@ -44,7 +45,8 @@ RESULT_NEUTRAL = {
 round-off), each with a test of which old and new values are interchangeable: a resume may
 differ there. ``render.ray_chunk`` back-propagates the same loss in pieces (losses equal to
 4e-6 relative), ``render.chunk_threads`` several pieces at once (the same floats as one
-thread); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
+thread), ``render.compiled_residual`` the same field through a compiled kernel (float
+round-off); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
 4e-8 m (bench/autolabel_speed.md)."""
 
 _ABSENT = object()
