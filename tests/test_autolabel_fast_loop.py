@@ -124,13 +124,15 @@ def test_fast_is_the_default_preset_and_paper_is_unchanged():
     fast = preset("fast")
     assert fast.preset == "fast" and fast.fast is not None
     # The paper preset keeps the released code's values and its own loop; its rays are rendered
-    # in chunks and a residual is skipped where its soft-union weight is below e^-20, which
-    # changes how the loss is computed, not its value (to float round-off).
+    # in chunks, a residual is skipped where its soft-union weight is below e^-20 and the
+    # residual's double backward runs compiled, which changes how the loss is computed, not its
+    # value (to float round-off).
     paper = paper_preset()
     released = AutolabelConfig(preset="paper")
     assert paper.fast is None and paper == dataclasses.replace(
         released, render=dataclasses.replace(released.render, ray_chunk=PAPER_RAY_CHUNK,
-                                             residual_softmin_cutoff=PAPER_RESIDUAL_CUTOFF))
+                                             residual_softmin_cutoff=PAPER_RESIDUAL_CUTOFF,
+                                             compiled_residual=True))
     assert (paper.optim.steps, paper.rays.rays_per_step, paper.render.coarse_samples,
             paper.render.fine_samples, paper.losses.use_residual) == (3000, 1000, 100, 100, True)
     # The fast preset shares the paper's target rules, losses, box ranges and learning rates.

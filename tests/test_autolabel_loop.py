@@ -154,10 +154,11 @@ def test_presets_differ_only_where_their_configs_differ():
         "robust.confidence",  # fast takes the view-consistency confidence (docs/decisions.md)
         "render.ray_chunk",  # paper renders its 1000 rays in chunks (same numbers)
         "render.residual_softmin_cutoff",  # paper skips residuals of weight < e^-20 (same numbers)
+        "render.compiled_residual",  # paper's residual through one compiled kernel (same numbers)
     }
     assert _differing_keys(paper, quick) == {
         "preset", "targets.num_sources", "rays.rays_per_step", "residual.embedding_dim",
-        "render.ray_chunk", "render.residual_softmin_cutoff",
+        "render.ray_chunk", "render.residual_softmin_cutoff", "render.compiled_residual",
         "residual.hidden_dim", "residual.hidden_layers", "residual.octaves",
         "render.coarse_samples", "render.fine_samples", "optim.steps", "optim.warmup_steps",
         "optim.log_every",
