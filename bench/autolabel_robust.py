@@ -125,6 +125,12 @@ CONFIGS = {
     "new-static+ids+cut+spikes": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.15,
         track_outlier_spike=0.1),
+    "new-static+ids+cut+fill": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4),
+    "new-static+ids+cut+fill8": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=8,
+        track_fill_min_views=4),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -143,7 +149,9 @@ relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all thre
 nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
 per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5`` /
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
-0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept)."""
+0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+fill`` /
+``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
+``track_fill_min_views`` 4)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
@@ -282,7 +290,9 @@ def run_config(
             ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
         planned, skipped = find_targets(ids, config.targets, sequence.name,
                                         min_track_frames=config.robust.min_track_frames,
-                                        max_mask_gap=config.robust.max_mask_gap)
+                                        max_mask_gap=config.robust.max_mask_gap,
+                                        track_fill_window=config.robust.track_fill_window,
+                                        track_fill_min_views=config.robust.track_fill_min_views)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
     for target in targets:
@@ -382,6 +392,7 @@ def main() -> None:
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
                 "gap_filled_ids": sorted({i for r in records for i in r.get("gap_filled_ids", [])}),
+                "track_filled": sum(len(r.get("track_filled_ids", [])) for r in records),
                 "seconds": seconds,
                 **evaluate(truth, moving, out, sequence.name, frames),
                 "bias": bias_summary(errors),

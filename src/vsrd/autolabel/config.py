@@ -353,6 +353,18 @@ class RobustConfig:
     """An id missing in at most this many consecutive frames between frames where it has a mask
     counts as present for the group keys and co-visibility
     (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
+    track_fill_window: int = 0
+    """Target-frame track fill: an id with no mask in the target frame (merged into a
+    neighbour's id there, or missed) whose masks in the target's source views (target limits)
+    reach within this many frames before *and* after the target, in at least
+    ``track_fill_min_views`` source views, becomes an instance of the target anyway
+    (:func:`vsrd.autolabel.targets.track_fill_ids`): it starts from its mask box interpolated
+    between those nearest views, the target view is unknown for it (no projection term, no
+    silhouette supervision; it may still occlude the others), it keeps its column in the
+    matching, and its box is labeled. Logged at WARNING, listed in the record
+    (``track_filled_ids``). 0 = off (released code: only ids with a target-frame mask)."""
+    track_fill_min_views: int = 4
+    """...the fewest source views with the id's mask."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least

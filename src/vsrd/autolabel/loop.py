@@ -50,6 +50,7 @@ from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
     bounded_mask_boxes,
+    interpolated_mask_boxes,
     project_mask_boxes,
     robust_projection_loss,
     silhouette_ray_weights,
@@ -381,6 +382,7 @@ def optimise_target(
         raise ValueError("the silhouette loss needs views loaded with with_sdfs=True")
     parts = components if components is not None else components_for(config)
     views = with_track_outliers(views, config)
+    views, filled = with_track_fill(views, config)
     boxes_per_view, render = MOTION_MODELS[parts.motion], RENDERERS[parts.renderer]
     should_stop = STOPPING_RULES[parts.stopping](config)
     optim = config.optim
@@ -406,7 +408,7 @@ def optimise_target(
         view_boxes = boxes_per_view(scene, views)
         projected, _ = project_for_masks(view_boxes, views, config, moving_flags)
         if step % parts.rematch_every == 0:
-            instance_of_box = match_instances(projected[0], views.mask_boxes[0])
+            instance_of_box = match_target_view(projected[0], views.mask_boxes[0], filled)
         optimizer.zero_grad(set_to_none=True)
         rendered = batch = chunked = None
         if sampler is not None:
@@ -450,7 +452,7 @@ def optimise_target(
     with torch.no_grad():
         projected, _ = project_for_masks(boxes_per_view(scene, views), views, config,
                                          moving_flags)
-        instance_of_box = match_instances(projected[0], views.mask_boxes[0])
+        instance_of_box = match_target_view(projected[0], views.mask_boxes[0], filled)
         centre, size, yaw = scene.boxes.decode()
     motion_out = None if scene.motion is None else final_motion(scene.boxes, scene.motion)
     if motion_out is not None:
@@ -496,11 +498,51 @@ def with_track_outliers(views: TargetViews, config: AutolabelConfig) -> TargetVi
     return dataclasses.replace(views, unknown=flagged.to(views.mask_visible.device))
 
 
+def with_track_fill(
+    views: TargetViews, config: AutolabelConfig
+) -> tuple[TargetViews, Tensor | None]:
+    """With ``config.robust.track_fill_window``: the instances without a mask in the target view
+    (view 0; the target's track-filled ids, :func:`vsrd.autolabel.targets.track_fill_ids`) get
+    the target view unknown (``views.unknown``: no projection term, no silhouette supervision
+    there) and, as their target-view mask box for the start (the initialiser's and the motion
+    decision's single-view estimate), their box interpolated between their nearest source views
+    (:func:`~vsrd.autolabel.robust.interpolated_mask_boxes`; ``mask_visible`` stays False, so no
+    loss reads it). Returns the views and the (N,) bool of those columns, which keep their boxes
+    in the matching; ``(views, None)`` when off or none."""
+    if config.robust.track_fill_window <= 0 or bool(views.mask_visible[0].all()):
+        return views, None
+    filled = ~views.mask_visible[0]
+    start = interpolated_mask_boxes(views.frames, views.mask_boxes, views.mask_visible)
+    mask_boxes = views.mask_boxes.clone()
+    mask_boxes[0, filled] = start[filled]
+    unknown = (torch.zeros_like(views.mask_visible) if views.unknown is None
+               else views.unknown.clone())
+    unknown[0] |= filled
+    return dataclasses.replace(views, mask_boxes=mask_boxes, unknown=unknown), filled
+
+
+def match_target_view(
+    projected: Float[Tensor, "N 4"], mask_boxes: Float[Tensor, "N 4"], fixed: Tensor | None
+) -> Int[Tensor, " N"]:
+    """:func:`~vsrd.autolabel.matching.match_instances` in the target view, except that the
+    ``fixed`` columns ((N,) bool; track-filled instances, with no mask there) keep their own box
+    (box ``n`` belongs to column ``n`` from the start): the others are matched among
+    themselves."""
+    if fixed is None:
+        return match_instances(projected, mask_boxes)
+    instance_of_box = torch.arange(len(fixed), device=projected.device)
+    free = (~fixed).nonzero().flatten()
+    if len(free):
+        instance_of_box[free] = free[match_instances(projected[free], mask_boxes[free])]
+    return instance_of_box
+
+
 def unknown_view_frames(views: TargetViews) -> dict[int, list[int]] | None:
-    """Per instance id, the frames of the views where its mask is unknown (``views.unknown``);
-    None when none is."""
-    if views.unknown is None:
+    """Per instance id, the frames of the *source* views where its mask is unknown
+    (``views.unknown``: track outliers; the target view, unknown for track-filled instances,
+    is left out); None when none is."""
+    if views.unknown is None or not bool(views.unknown[1:].any()):
         return None
-    unknown = views.unknown.cpu()
-    return {views.instance_ids[n]: [views.frames[int(v)] for v in unknown[:, n].nonzero().flatten()]
+    unknown = views.unknown[1:].cpu()
+    return {views.instance_ids[n]: [views.frames[int(v) + 1] for v in unknown[:, n].nonzero().flatten()]
             for n in range(unknown.shape[1]) if bool(unknown[:, n].any())}

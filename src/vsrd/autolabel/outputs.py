@@ -96,6 +96,7 @@ def target_record(
         "instance_ids": list(target.instance_ids),
         "dropped_ids": list(target.dropped_ids),
         "gap_filled_ids": list(target.gap_filled_ids),
+        "track_filled_ids": list(target.track_filled_ids),
         **({} if boxes.unknown_views is None else {"track_outlier_views": {
             str(i): frames for i, frames in boxes.unknown_views.items()}}),
         "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),

@@ -538,3 +538,43 @@ def theil_sen_at(x: np.ndarray, y: np.ndarray, at: float) -> float:
         return float(np.median(y))
     slope = float(np.median(((y[:, None] - y[None, :])[pairs]) / dx[pairs]))
     return float(np.median(y - slope * x) + slope * at)
+
+
+def interpolated_mask_boxes(
+    frames: tuple[int, ...],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    at_view: int = 0,
+) -> Float[Tensor, "N 4"]:
+    """Each instance's mask box at view ``at_view``'s frame, linearly interpolated (by frame
+    number) between its nearest visible other views before and after it; the nearest visible
+    view's box where it has views on one side only; zeros where it has none. The start of a
+    target-frame track fill (``RobustConfig.track_fill_window``): a car with no mask of its own
+    in the target frame starts from where its track says its mask would be.
+
+    Args:
+        frames: (V,) frame number of each view.
+        mask_boxes: (V, N, 4) tight mask boxes, pixels.
+        mask_visible: (V, N).
+
+    Example:
+        >>> boxes = torch.tensor([[[0.0, 0, 0, 0]], [[10.0, 10, 20, 20]], [[20.0, 10, 40, 20]]])
+        >>> interpolated_mask_boxes((5, 4, 8), boxes, torch.tensor([[False], [True], [True]]))
+        tensor([[12.5000, 10.0000, 25.0000, 20.0000]])
+    """
+    frame = torch.as_tensor(frames, dtype=mask_boxes.dtype, device=mask_boxes.device)
+    offset = frame - frame[at_view]
+    result = torch.zeros_like(mask_boxes[at_view])
+    for n in range(mask_boxes.shape[1]):
+        seen = mask_visible[:, n].clone()
+        seen[at_view] = False
+        before = (seen & (offset < 0)).nonzero().flatten()
+        after = (seen & (offset > 0)).nonzero().flatten()
+        if len(before) and len(after):
+            b, a = before[offset[before].argmax()], after[offset[after].argmin()]
+            share = -offset[b] / (offset[a] - offset[b])
+            result[n] = mask_boxes[b, n] + share * (mask_boxes[a, n] - mask_boxes[b, n])
+        elif len(before) or len(after):
+            near = seen.nonzero().flatten()
+            result[n] = mask_boxes[near[offset[near].abs().argmin()], n]
+    return result

@@ -190,7 +190,9 @@ def plan_targets(
     ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
     targets, skipped = find_targets(ids, config.targets, sequence.name,
                                     min_track_frames=config.robust.min_track_frames,
-                                    max_mask_gap=config.robust.max_mask_gap)
+                                    max_mask_gap=config.robust.max_mask_gap,
+                                    track_fill_window=config.robust.track_fill_window,
+                                    track_fill_min_views=config.robust.track_fill_min_views)
     mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
 

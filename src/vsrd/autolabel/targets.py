@@ -20,6 +20,10 @@ Pipeline, all on 2D instance masks only (never 3D ground truth):
 6. :func:`covisibility_window`: walk forward, then backward from the target while a frame shows
    at least ``eta`` of the target's instances.
 7. :func:`spread_evenly`: 16 sources, the middle frame of each of 16 equal chunks of the window.
+8. :func:`track_fill_ids` (off unless ``track_fill_window > 0``): an id without a mask in the
+   target frame whose masks in the sources bracket the target closely becomes an instance of
+   the target anyway (merged into a neighbour there, or missed); logged at WARNING and listed in
+   the target.
 """
 
 from __future__ import annotations
@@ -52,6 +56,9 @@ class Target:
             mask in any frame of the group the target could be (:func:`pick_target`).
         gap_filled_ids: key ids whose mask is missing in some group frames, counted present
             there by :func:`fill_gaps`, sorted; they are labeled (from the target's masks).
+        track_filled_ids: ids without a mask in the target frame made instances of the target
+            by :func:`track_fill_ids` (in ``instance_ids`` too), sorted; the target view is
+            unknown for them.
     """
 
     sequence: str
@@ -61,6 +68,7 @@ class Target:
     instance_ids: tuple[int, ...]
     dropped_ids: tuple[int, ...] = ()
     gap_filled_ids: tuple[int, ...] = ()
+    track_filled_ids: tuple[int, ...] = ()
 
     @property
     def view_frames(self) -> tuple[int, ...]:
@@ -279,12 +287,46 @@ def spread_evenly(frames: list[int], count: int) -> list[int]:
     return [int(chunk[(len(chunk) - 1) // 2]) for chunk in chunks]
 
 
+def track_fill_ids(
+    visible: dict[int, tuple[int, ...]],
+    target_frame: int,
+    source_frames: tuple[int, ...],
+    window: int,
+    min_views: int,
+) -> tuple[int, ...]:
+    """Ids without a mask in the target frame that the target's sources bracket: a mask in a
+    source frame at most ``window`` frames (positions in ``visible``'s order) before the target
+    and one at most ``window`` after it, in at least ``min_views`` source frames in all.
+
+    >>> visible = {0: (1, 2), 1: (1, 2), 2: (1,), 3: (1, 2), 4: (1,), 5: (1, 3)}
+    >>> track_fill_ids(visible, 2, (0, 1, 3, 4, 5), window=1, min_views=2)
+    (2,)
+    >>> track_fill_ids(visible, 4, (0, 1, 2, 3, 5), window=1, min_views=2)
+    ()
+    """
+    if window <= 0:
+        return ()
+    position = {frame: index for index, frame in enumerate(visible)}
+    centre = position[target_frame]
+    seen: dict[int, list[int]] = {}
+    for frame in source_frames:
+        for instance_id in visible[frame]:
+            seen.setdefault(instance_id, []).append(position[frame] - centre)
+    return tuple(sorted(
+        instance_id for instance_id, offsets in seen.items()
+        if instance_id not in visible[target_frame] and len(offsets) >= min_views
+        and any(-window <= o < 0 for o in offsets) and any(0 < o <= window for o in offsets)
+    ))
+
+
 def find_targets(
     ids_by_frame: dict[int, tuple[int, ...]],
     config: TargetConfig,
     sequence_name: str,
     min_track_frames: int = 1,
     max_mask_gap: int = 0,
+    track_fill_window: int = 0,
+    track_fill_min_views: int = 4,
 ) -> tuple[list[Target], list[SkippedTarget]]:
     """All targets of a sequence and the groups skipped for lack of sources.
 
@@ -296,6 +338,10 @@ def find_targets(
         max_mask_gap: gaps of up to this many frames in an id's masks are filled for the group
             keys and the co-visibility counts (:func:`fill_gaps`), each logged at WARNING;
             0 (the released code) fills nothing.
+        track_fill_window, track_fill_min_views: ids without a mask in a target frame that its
+            sources bracket within that many frames, in that many sources, become instances of
+            the target (:func:`track_fill_ids`), each logged at WARNING; 0 (the released code)
+            adds none. The groups and sources do not change.
     """
     original = ids_by_frame
     ids_by_frame, dropped = drop_short_tracks(ids_by_frame, min_track_frames)
@@ -320,12 +366,6 @@ def find_targets(
         key = ids_by_frame[group[0]]
         target_frame = pick_target(group, key, visible)
         missing = sorted(set(key) - set(visible[target_frame]))
-        if missing:
-            log.warning(
-                "%s: group of frames %d..%d: no frame has a mask of every key id; target %d "
-                "lacks %s, which get no label", sequence_name, group[0], group[-1], target_frame,
-                ", ".join(map(str, missing)),
-            )
         window = covisibility_window(ids_by_frame, target_frame, config.covisibility)
         if len(window) < config.num_sources:
             skipped.append(SkippedTarget(
@@ -334,15 +374,33 @@ def find_targets(
             ))
             continue
         short = {i for frame in group for i in original[frame]} & set(dropped)
+        sources = tuple(spread_evenly(window, config.num_sources))
+        filled = track_fill_ids(visible, target_frame, sources, track_fill_window,
+                                track_fill_min_views)
+        if set(missing) - set(filled):
+            log.warning(
+                "%s: group of frames %d..%d: no frame has a mask of every key id; target %d "
+                "lacks %s, which get no label", sequence_name, group[0], group[-1], target_frame,
+                ", ".join(map(str, sorted(set(missing) - set(filled)))),
+            )
+        if filled:
+            log.warning(
+                "%s: target %d: instance(s) %s have no mask in the target frame but masks in "
+                "source frames within %d frames before and after it: labeled, the target view "
+                "unknown for them (track_fill_window=%d)", sequence_name, target_frame,
+                ", ".join(map(str, filled)), track_fill_window, track_fill_window,
+            )
         targets.append(Target(
             sequence=sequence_name,
             target_frame=target_frame,
             group_frames=group,
-            source_frames=tuple(spread_evenly(window, config.num_sources)),
-            instance_ids=tuple(i for i in key if i in visible[target_frame]),
-            dropped_ids=tuple(sorted(short | set(missing))),
+            source_frames=sources,
+            instance_ids=tuple(sorted(
+                {i for i in key if i in visible[target_frame]} | set(filled))),
+            dropped_ids=tuple(sorted((short | set(missing)) - set(filled))),
             gap_filled_ids=tuple(sorted(
                 i for i in key if i not in missing and any(i not in visible[f] for f in group)
             )),
+            track_filled_ids=filled,
         ))
     return targets, skipped
