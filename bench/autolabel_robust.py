@@ -97,8 +97,10 @@ def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
 def static_robust_with(**pieces) -> AutolabelConfig:
     """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set;
     cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
-    set, so the configurations of the earlier rows keep their meaning."""
-    pieces = {"cut_edge_px": 0, **pieces}
+    set, and the target-frame track fill (``track_fill_window``, in ``robust`` since the
+    2026-12-18 night round) likewise, so the configurations of the earlier rows keep their
+    meaning."""
+    pieces = {"cut_edge_px": 0, "track_fill_window": 0, **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -106,6 +108,8 @@ def static_robust_with(**pieces) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
+    "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, track_fill_window=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
     "+unknown": fast_with(missing_mask_unknown=True),
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
@@ -151,7 +155,8 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
 0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+fill`` /
 ``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
-``track_fill_min_views`` 4)."""
+``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``new-nofill`` =
+``robust`` without the track fill (motion on)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

@@ -514,14 +514,17 @@ def robust_preset() -> AutolabelConfig:
     Easy BEV@0.5 50.3 -> 63.9 on 18 targets; merged-neighbour splitting measured no gain and
     stays off), and mask box edges cut by a nearer car read as bounds (``cut_edge_px=3``, in
     the loss and the confidence; static Easy BEV@0.5 on 18 targets 63.9 -> 68.6 on segmenter +
-    pose, 83.9 -> 89.3 on exact data). Not the default: in the per-piece bench only the
+    pose, 83.9 -> 89.3 on exact data), and cars with no mask of their own in the target frame
+    (merged into a neighbour's id there, or missed) labeled from their track's masks around it
+    (``track_fill_window=4``, ``track_fill_min_views=4``; segmenter + pose 68.6 -> 75.7, exact
+    89.3 unchanged). Not the default: in the per-piece bench only the
     confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
-        cut_edge_px=3,
+        cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
     ))
 
 
