@@ -16,7 +16,13 @@ from PIL import Image
 
 import box_scene as scene
 from box_scene import one_thread  # noqa: F401  (autouse fixture)
-from vsrd.autolabel.config import RobustConfig, TargetConfig, fast_preset, paper_preset, robust_preset
+from vsrd.autolabel.config import (
+    RobustConfig,
+    TargetConfig,
+    fast_preset,
+    paper_preset,
+    robust_preset,
+)
 from vsrd.autolabel.loop import match_target_view, with_track_fill
 from vsrd.autolabel.run import label_path, label_sequence, plan_targets, target_record_path
 from vsrd.autolabel.targets import find_targets, track_fill_ids
