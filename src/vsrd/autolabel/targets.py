@@ -50,7 +50,7 @@ class Target:
         group_frames: frames (target included) that share the target's instance ids and get its
             boxes; sorted.
         source_frames: supervising frames other than the target; sorted.
-        instance_ids: the target's visible instance ids, sorted.
+        instance_ids: the target's visible instance ids and its track-filled ones, sorted.
         dropped_ids: ids visible in some frame of the group that get no label, sorted: dropped
             from its key as too short-lived (:func:`drop_short_tracks`), or key ids without a
             mask in any frame of the group the target could be (:func:`pick_target`).
