@@ -97,8 +97,10 @@ def fast_with(**pieces) -> Callable[[], AutolabelConfig]:
 def static_robust_with(**pieces) -> AutolabelConfig:
     """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set;
     cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
-    set, so the configurations of the earlier rows keep their meaning."""
-    pieces = {"cut_edge_px": 0, **pieces}
+    set, and the target-frame track fill (``track_fill_window``, in ``robust`` since the
+    2026-12-18 night round) likewise, so the configurations of the earlier rows keep their
+    meaning."""
+    pieces = {"cut_edge_px": 0, "track_fill_window": 0, **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -106,6 +108,8 @@ def static_robust_with(**pieces) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
+    "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, track_fill_window=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
     "+unknown": fast_with(missing_mask_unknown=True),
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
@@ -125,6 +129,12 @@ CONFIGS = {
     "new-static+ids+cut+spikes": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.15,
         track_outlier_spike=0.1),
+    "new-static+ids+cut+fill": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4),
+    "new-static+ids+cut+fill8": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=8,
+        track_fill_min_views=4),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -143,7 +153,10 @@ relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all thre
 nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
 per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5`` /
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
-0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept)."""
+0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+fill`` /
+``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
+``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``new-nofill`` =
+``robust`` without the track fill (motion on)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
@@ -282,7 +295,9 @@ def run_config(
             ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
         planned, skipped = find_targets(ids, config.targets, sequence.name,
                                         min_track_frames=config.robust.min_track_frames,
-                                        max_mask_gap=config.robust.max_mask_gap)
+                                        max_mask_gap=config.robust.max_mask_gap,
+                                        track_fill_window=config.robust.track_fill_window,
+                                        track_fill_min_views=config.robust.track_fill_min_views)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
     for target in targets:
@@ -382,6 +397,7 @@ def main() -> None:
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
                 "gap_filled_ids": sorted({i for r in records for i in r.get("gap_filled_ids", [])}),
+                "track_filled": sum(len(r.get("track_filled_ids", [])) for r in records),
                 "seconds": seconds,
                 **evaluate(truth, moving, out, sequence.name, frames),
                 "bias": bias_summary(errors),

@@ -360,6 +360,18 @@ class RobustConfig:
     """An id missing in at most this many consecutive frames between frames where it has a mask
     counts as present for the group keys and co-visibility
     (:func:`vsrd.autolabel.targets.fill_gaps`); 0 = the released rule (exact id tuples)."""
+    track_fill_window: int = 0
+    """Target-frame track fill: an id with no mask in the target frame (merged into a
+    neighbour's id there, or missed) whose masks in the target's source views (target limits)
+    reach within this many frames before *and* after the target, in at least
+    ``track_fill_min_views`` source views, becomes an instance of the target anyway
+    (:func:`vsrd.autolabel.targets.track_fill_ids`): it starts from its mask box interpolated
+    between those nearest views, the target view is unknown for it (no projection term, no
+    silhouette supervision; it may still occlude the others), it keeps its column in the
+    matching, and its box is labeled. Logged at WARNING, listed in the record
+    (``track_filled_ids``). 0 = off (released code: only ids with a target-frame mask)."""
+    track_fill_min_views: int = 4
+    """...the fewest source views with the id's mask."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least
@@ -511,14 +523,17 @@ def robust_preset() -> AutolabelConfig:
     Easy BEV@0.5 50.3 -> 63.9 on 18 targets; merged-neighbour splitting measured no gain and
     stays off), and mask box edges cut by a nearer car read as bounds (``cut_edge_px=3``, in
     the loss and the confidence; static Easy BEV@0.5 on 18 targets 63.9 -> 68.6 on segmenter +
-    pose, 83.9 -> 89.3 on exact data). Not the default: in the per-piece bench only the
+    pose, 83.9 -> 89.3 on exact data), and cars with no mask of their own in the target frame
+    (merged into a neighbour's id there, or missed) labeled from their track's masks around it
+    (``track_fill_window=4``, ``track_fill_min_views=4``; segmenter + pose 68.6 -> 75.7, exact
+    89.3 unchanged). Not the default: in the per-piece bench only the
     confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
-        cut_edge_px=3,
+        cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
     ))
 
 
