@@ -113,6 +113,12 @@ def test_compiled_field_matches_autograds():
     assert not residual_kernel._DISABLED, residual_kernel._DISABLED
     for got, want in zip(ours, expected):
         torch.testing.assert_close(got, want, rtol=1e-4, atol=1e-6)
+    with torch.no_grad():  # the coarse pass: the value-only kernel
+        weights = field.field_weights()[2]
+        torch.testing.assert_close(field._field(_points(), weights),
+                                   field._instance_field(_points(), weights),
+                                   rtol=1e-5, atol=1e-6)
+    assert not residual_kernel._DISABLED, residual_kernel._DISABLED
 
 
 def test_failed_compile_falls_back_to_autograd_with_a_warning(monkeypatch, caplog):

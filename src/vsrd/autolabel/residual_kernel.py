@@ -111,13 +111,20 @@ _DISABLED: list[str] = []  # the reason, once compiling failed in this process
 _WARM: set[Callable] = set()  # kernels compiled (called once) in this process
 
 
+def _value_only(*args, **kwargs) -> Tensor:
+    """:func:`value_and_gradient`'s residual alone (the compiler drops the gradient's code)."""
+    return inspect.unwrap(value_and_gradient)(*args, **kwargs)[0]
+
+
 @functools.cache
 def _compiled(layers: tuple[tuple[int, int], ...], octaves: int, distance_scale: float,
-              output_offset: float, mirror_axis: int) -> Callable:
-    """The compiled kernel of one field shape (cached per process)."""
+              output_offset: float, mirror_axis: int, value_only: bool = False) -> Callable:
+    """The compiled kernel of one field shape (cached per process): ``(R, G)``, or ``R`` alone
+    for the renderer's no-gradient coarse pass."""
     # The undecorated function: a runtime type checker (the tests' jaxtyping hook) cannot check
     # the fake tensors that dynamo traces with.
-    kernel = functools.partial(inspect.unwrap(value_and_gradient), layers=layers, octaves=octaves,
+    function = _value_only if value_only else inspect.unwrap(value_and_gradient)
+    kernel = functools.partial(function, layers=layers, octaves=octaves,
                                distance_scale=distance_scale, output_offset=output_offset,
                                mirror_axis=mirror_axis)
     return torch.compile(kernel, dynamic=True)
@@ -177,28 +184,31 @@ def compiled_residual(
     output_offset: float,
     mirror_axis: int,
 ) -> Float[Tensor, " P"]:
-    """One instance's residual through the compiled kernel; ``eager(local_points, weights)``
-    (autograd's path) without gradients, for fewer than :data:`MIN_POINTS` points, and once
-    compiling has failed in this process.
+    """One instance's residual through the compiled kernel (without gradients: the value-only
+    kernel); ``eager(local_points, weights)`` (autograd's path) for fewer than
+    :data:`MIN_POINTS` points and once compiling has failed in this process.
 
     A graph-building backward through the result follows the point gradient only, not the
     value's path to the weights: take it with respect to the points (``autograd.grad(...,
     points, create_graph=True)``), as the renderer does, then back-propagate the loss.
     """
-    needs_graph = torch.is_grad_enabled() and (local_points.requires_grad or weights.requires_grad)
-    if not needs_graph or local_points.shape[0] < MIN_POINTS or _DISABLED:
+    if local_points.shape[0] < MIN_POINTS or _DISABLED:
         return eager(local_points, weights)
+    needs_graph = torch.is_grad_enabled() and (local_points.requires_grad or weights.requires_grad)
     kernel = _compiled(tuple(layers), octaves, float(distance_scale), float(output_offset),
-                       mirror_axis)
+                       mirror_axis, value_only=not needs_graph)
     try:
         # The first call compiles: one caller at a time (chunk threads); later calls run side by
         # side.
         with _COMPILE_LOCK if kernel not in _WARM else contextlib.nullcontext():
+            if not needs_graph:
+                return kernel(local_points, weights)
             residual, gradient = _ValueAndGradient.apply(local_points, weights, kernel)
-        _WARM.add(kernel)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, say so
         _DISABLED.append(repr(error))
         LOGGER.warning("compiled residual kernel unavailable (%s); using autograd's path "
                        "(render.compiled_residual has no effect in this process)", error)
         return eager(local_points, weights)
+    finally:
+        _WARM.add(kernel)
     return _PointGradient.apply(local_points, residual, [gradient])
