@@ -125,6 +125,11 @@ CONFIGS = {
     "new-static+ids+cut+spikes": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_outlier_growth=0.15,
         track_outlier_spike=0.1),
+    "new-static+ids+cut+pose": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True),
+    "new-static+ids+cut+pose0.1": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
+        pose_correction_weight=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -143,7 +148,9 @@ relinked, split pieces joined), ``+relink`` / ``+merge`` / ``+repair`` (all thre
 nearer car as bounds (``cut_edge_px=3``: today's ``robust`` preset, motion off), ``+edges`` =
 per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5`` /
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
-0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept)."""
+0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+pose`` /
+``+pose0.1`` = ``+cut`` with per-view pose corrections (``pose_correction``, penalty weight 1 /
+0.1, sigmas 5 cm / 0.2 degrees; helper pose5's round)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

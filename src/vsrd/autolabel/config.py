@@ -367,6 +367,20 @@ class RobustConfig:
     """Split pieces joined back before planning (:func:`vsrd.autolabel.tracks.split_repairs`):
     an id of at most 2 frames joins the car whose box, interpolated from its masks within this
     many frames, it completes; 0 = off."""
+    pose_correction: bool = False
+    """Each source view's pose gets a small rigid correction (axis-angle + translation in its
+    camera frame, zero at the start) optimised with the boxes under a Gaussian penalty
+    (:mod:`vsrd.autolabel.pose_correction`); the target view fixes the gauge. Listed per frame
+    in the record (``pose_corrections``) and applied to the group's and the confidence's views
+    of those frames. False: the poses as given (released code)."""
+    pose_correction_weight: float = 1.0
+    """...the penalty's weight: ``weight sum_v |p_v|^2 / V``, ``p`` in sigma units."""
+    pose_correction_lr: float = 0.05
+    """...Adam's initial learning rate of the corrections, in sigma units (decays as the boxes')."""
+    pose_correction_sigma_translation: float = 0.05
+    """...metres per unit of translation (the expected per-frame noise)."""
+    pose_correction_sigma_rotation_deg: float = 0.2
+    """...degrees per unit of rotation."""
     confidence: Literal["paper", "view-consistency"] = "paper"
     """"paper": mean 2D IoU over the group's frames (Sec. 3.2.1); "view-consistency": mean IoU
     over the optimisation and group views x sqrt(share of views with a mask)

@@ -47,6 +47,7 @@ from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
 from vsrd.autolabel.losses import projection_loss, silhouette_loss, silhouette_loss_part
 from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.motion import MotionParameters, final_motion
+from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
     bounded_mask_boxes,
@@ -83,6 +84,8 @@ class OptimisedBoxes:
         view_times: the optimisation views' times relative to the target (s), for tracks.
         unknown_views: per instance id, the source frames whose mask was set aside as a track
             outlier (``RobustConfig.track_outlier_growth``); None when none was.
+        pose_corrections: per source frame, its optimised pose correction
+            (:meth:`~vsrd.autolabel.pose_correction.PoseCorrections.record`); None when off.
     """
 
     instance_ids: tuple[int, ...]
@@ -99,6 +102,7 @@ class OptimisedBoxes:
     yaw_rate: np.ndarray | None = None
     view_times: np.ndarray | None = None
     unknown_views: dict[int, list[int]] | None = None
+    pose_corrections: dict[str, dict[str, list[float]]] | None = None
 
 
 def cosine_anneal(start: float, end: float, progress: float) -> float:
@@ -154,6 +158,10 @@ def build_optimizer(
         groups.append({"params": [scene.residual.embeddings], "lr": optim.embedding_lr})
         groups.append({"params": list(scene.residual.hypernetwork.parameters()),
                        "lr": optim.hypernetwork_lr})
+    corrections = getattr(scene, "pose_corrections", None)
+    if corrections is not None:  # RobustConfig.pose_correction
+        groups.append({"params": list(corrections.parameters()),
+                       "lr": config.robust.pose_correction_lr})
     optimizer = torch.optim.Adam(groups)
     gamma = optim.final_lr_factor ** (1.0 / max(optim.steps, 1))
     return optimizer, torch.optim.lr_scheduler.ExponentialLR(optimizer, gamma=gamma)
@@ -392,6 +400,9 @@ def optimise_target(
         start = INITIALISERS[parts.initialiser](cpu_views, config)
         start, motion = MOTION_STARTS[parts.motion](start, cpu_views, config, parts.initialiser)
         scene = build_scene(start, config, motion).to(device)
+    corrections = pose_corrections(views, config.robust)
+    if corrections is not None:  # part of the scene: its parameters, gradients and state
+        scene.pose_corrections = corrections.to(device)
     views = views.to(device)
     optimizer, scheduler = build_optimizer(scene, config)
     generator = torch.Generator(device=device).manual_seed(optim.seed)
@@ -403,8 +414,9 @@ def optimise_target(
     moving_flags = None if scene.motion is None else scene.motion.moving
     for step in range(optim.steps):
         schedule = step_schedule(step, config)
-        view_boxes = boxes_per_view(scene, views)
-        projected, _ = project_for_masks(view_boxes, views, config, moving_flags)
+        step_views = views if corrections is None else corrections.corrected(views)
+        view_boxes = boxes_per_view(scene, step_views)
+        projected, _ = project_for_masks(view_boxes, step_views, config, moving_flags)
         if step % parts.rematch_every == 0:
             instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         optimizer.zero_grad(set_to_none=True)
@@ -412,7 +424,9 @@ def optimise_target(
         if sampler is not None:
             batch = sampler.sample(config.rays.rays_per_step, generator)
             origins, directions = rays_in_frame(
-                view_to_aligned, views.intrinsics, batch.views, batch.pixels
+                view_to_aligned if corrections is None
+                else rigid_inverse(step_views.aligned_to_view),
+                views.intrinsics, batch.views, batch.pixels
             )
             poses = ray_poses(view_boxes, batch.views)
             chunks = (ray_chunks(len(origins), config.render.ray_chunk)
@@ -429,6 +443,9 @@ def optimise_target(
             terms.update(chunked)
         # With chunks, the rendered terms are constants here (already back-propagated).
         total = total_loss(terms, config, schedule, sampler is not None)
+        if corrections is not None:
+            terms["pose_penalty"] = corrections.penalty()
+            total = total + config.robust.pose_correction_weight * terms["pose_penalty"]
         total.backward()
         if finite_gradients(scene):
             optimizer.step()
@@ -448,7 +465,8 @@ def optimise_target(
         log.warning("%d of %d steps had non-finite gradients and were skipped",
                     nonfinite_steps, step + 1)
     with torch.no_grad():
-        projected, _ = project_for_masks(boxes_per_view(scene, views), views, config,
+        final_views = views if corrections is None else corrections.corrected(views)
+        projected, _ = project_for_masks(boxes_per_view(scene, final_views), final_views, config,
                                          moving_flags)
         instance_of_box = match_instances(projected[0], views.mask_boxes[0])
         centre, size, yaw = scene.boxes.decode()
@@ -470,6 +488,7 @@ def optimise_target(
         yaw_rate=None if motion_out is None else motion_out.yaw_rate,
         view_times=None if views.timestamps is None else views.timestamps.cpu().double().numpy(),
         unknown_views=unknown_view_frames(views),
+        pose_corrections=None if corrections is None else corrections.record(views.frames),
     )
 
 

@@ -98,6 +98,7 @@ def target_record(
         "gap_filled_ids": list(target.gap_filled_ids),
         **({} if boxes.unknown_views is None else {"track_outlier_views": {
             str(i): frames for i, frames in boxes.unknown_views.items()}}),
+        **({} if boxes.pose_corrections is None else {"pose_corrections": boxes.pose_corrections}),
         "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),
         "boxes": [
             {

@@ -43,6 +43,7 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
     write_target,
 )
 from vsrd.autolabel.motion_confidence import ground_contact_confidence
+from vsrd.autolabel.pose_correction import with_corrections
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
 from vsrd.autolabel.tracks import relink_sequence
@@ -103,8 +104,9 @@ def optimise_and_score(
                        cut_edge_px=config.robust.cut_edge_px)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
-    group_views = load_views(sequence, target, target.group_frames, config.targets,
-                             with_sdfs=False, masks=masks)
+    group_views = with_corrections(load_views(sequence, target, target.group_frames,
+                                              config.targets, with_sdfs=False, masks=masks),
+                                   boxes.pose_corrections)
     projection = project_group(boxes, group_views, config.optim.projection_near)
     confidence = paper_confidence = score_boxes(projection, group_views)
     if config.robust.confidence == "view-consistency":
@@ -112,6 +114,7 @@ def optimise_and_score(
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0)
+        all_views = with_corrections(all_views, boxes.pose_corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
     if config.motion is not None and config.motion.confidence == "ground-contact":

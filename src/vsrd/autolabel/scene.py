@@ -476,7 +476,8 @@ class SilhouetteScene(nn.Module):
         reach_m = self.residual_reach(residual_cutoff, temperature) if use_residual else None
         with torch.enable_grad():
             points = origins[:, None, :] + midpoints[..., None] * directions[:, None, :]
-            points = points.detach().requires_grad_(True)
+            if not points.requires_grad:  # rays with a graph (pose corrections) keep it
+                points = points.detach().requires_grad_(True)
             if reach is None or use_residual:
                 instance_sdf = self.instance_sdf(points, use_residual, residual_margin, poses=poses,
                                                  residual_reach=reach_m)
