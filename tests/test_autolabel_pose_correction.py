@@ -5,7 +5,6 @@ the projections and the rays, the target view never moves, and the record lists 
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest

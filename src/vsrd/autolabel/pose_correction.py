@@ -35,7 +35,7 @@ def axis_angle_matrix(rotation: Float[Tensor, "V 3"]) -> Float[Tensor, "V 3 3"]:
     ``t = 1e-2`` so the value and gradient are exact and finite at zero.
 
     >>> axis_angle_matrix(torch.tensor([[0.0, 0.0, math.pi / 2]])).round(decimals=6)[0, 0]
-    tensor([0., -1., 0.])
+    tensor([ 0., -1.,  0.])
     """
     x, y, z = rotation.unbind(-1)
     zero = torch.zeros_like(x)
