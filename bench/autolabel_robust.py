@@ -133,6 +133,9 @@ CONFIGS = {
     "new-static+ids+cut+pose0.01": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
         pose_correction_weight=0.01, pose_correction_lr=0.1),
+    "new-static+ids+cut+poserot": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
+        pose_correction_weight=0.1, pose_correction_sigma_translation=1e-4),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -153,8 +156,9 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
 0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+pose`` /
 ``+pose0.1`` / ``+pose0.01`` = ``+cut`` with per-view pose corrections (``pose_correction``,
-penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees;
-helper pose5's round)."""
+penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees),
+``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held); helper pose5's
+round."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
