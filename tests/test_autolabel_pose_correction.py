@@ -191,3 +191,15 @@ def test_the_record_lists_the_corrections_and_off_adds_nothing(box_views):
     off = optimise_and_score(sequence, target, config)
     assert "pose_corrections" not in off.record
     assert not any(key.startswith("pose_corrections") for key in off.boxes.scene_state)
+
+
+def test_the_dense_renderer_in_ray_chunks_moves_the_corrections(box_views):
+    """The chunked dense path (``paper``: each chunk back-propagated on its own, the
+    corrections among the scene's parameters) runs with corrections and moves them."""
+    _, _, config, views = box_views
+    config = dataclasses.replace(config, fast=None, robust=CORRECTION,
+                                 render=dataclasses.replace(config.render, ray_chunk=16))
+    boxes = optimise_target(views, config.with_steps(3))
+    moved = [max(map(abs, entry["translation_m"])) for entry in boxes.pose_corrections.values()]
+    assert max(moved) > 0.0
+    assert all(np.isfinite(moved))
