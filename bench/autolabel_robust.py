@@ -133,6 +133,9 @@ CONFIGS = {
     "new-static+ids+cut+pose0.01": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
         pose_correction_weight=0.01, pose_correction_lr=0.1),
+    "new-static+ids+cut+pose0.1-inloop": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
+        pose_correction_weight=0.1, pose_correction_group=False),
     "new-static+ids+cut+poserot": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
         pose_correction_weight=0.1, pose_correction_sigma_translation=1e-4),
@@ -157,8 +160,9 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+pose`` /
 ``+pose0.1`` / ``+pose0.01`` = ``+cut`` with per-view pose corrections (``pose_correction``,
 penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees),
-``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held); helper pose5's
-round."""
+``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held), ``+pose0.1-inloop``
+= ``+pose0.1`` with the group's labels and the confidence on the uncorrected poses
+(``pose_correction_group=False``); helper pose5's round."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

@@ -203,3 +203,20 @@ def test_the_dense_renderer_in_ray_chunks_moves_the_corrections(box_views):
     moved = [max(map(abs, entry["translation_m"])) for entry in boxes.pose_corrections.values()]
     assert max(moved) > 0.0
     assert all(np.isfinite(moved))
+
+
+def test_group_frames_take_the_corrected_pose_unless_told_not_to(box_views):
+    sequence, target, config, _ = box_views
+    config = dataclasses.replace(config.with_steps(20), robust=CORRECTION)
+    shared = [f for f in target.group_frames if f in target.source_frames]
+    if not shared:
+        pytest.skip("no group frame is an optimisation view in this scene")
+    on = optimise_and_score(sequence, target, config)
+    off = optimise_and_score(sequence, target, dataclasses.replace(
+        config, robust=dataclasses.replace(CORRECTION, pose_correction_group=False)))
+    np.testing.assert_array_equal(on.boxes.centre, off.boxes.centre)
+    where = lambda labels: [(o.location, o.rotation_y) for o in labels]  # noqa: E731
+    # The target frame is the gauge: the same boxes there (the confidence reads the corrected
+    # source views, so the scores may differ); a shared frame's boxes follow its correction.
+    assert where(on.labels[target.target_frame]) == where(off.labels[target.target_frame])
+    assert all(where(on.labels[f]) != where(off.labels[f]) for f in shared)

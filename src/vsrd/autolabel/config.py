@@ -373,6 +373,9 @@ class RobustConfig:
     (:mod:`vsrd.autolabel.pose_correction`); the target view fixes the gauge. Listed per frame
     in the record (``pose_corrections``) and applied to the group's and the confidence's views
     of those frames. False: the poses as given (released code)."""
+    pose_correction_group: bool = True
+    """...the group's frames (labels) and the confidence's views that were optimisation views
+    take their corrected pose; False: the corrections stay inside the loop."""
     pose_correction_weight: float = 1.0
     """...the penalty's weight: ``weight sum_v |p_v|^2 / V``, ``p`` in sigma units."""
     pose_correction_lr: float = 0.05

@@ -104,9 +104,10 @@ def optimise_and_score(
                        cut_edge_px=config.robust.cut_edge_px)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
+    corrections = boxes.pose_corrections if config.robust.pose_correction_group else None
     group_views = with_corrections(load_views(sequence, target, target.group_frames,
                                               config.targets, with_sdfs=False, masks=masks),
-                                   boxes.pose_corrections)
+                                   corrections)
     projection = project_group(boxes, group_views, config.optim.projection_near)
     confidence = paper_confidence = score_boxes(projection, group_views)
     if config.robust.confidence == "view-consistency":
@@ -114,7 +115,7 @@ def optimise_and_score(
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0)
-        all_views = with_corrections(all_views, boxes.pose_corrections)
+        all_views = with_corrections(all_views, corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
     if config.motion is not None and config.motion.confidence == "ground-contact":
