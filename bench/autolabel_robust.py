@@ -135,6 +135,9 @@ CONFIGS = {
     "new-static+ids+cut+fill8": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=8,
         track_fill_min_views=4),
+    "new-static+ids+cut+fill+few": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, few_view_min_sources=8, few_view_max_extra=4),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -155,7 +158,9 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
 0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+fill`` /
 ``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
-``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``new-nofill`` =
+``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``+fill+few`` =
+``+fill`` with extra source views for cars seen in fewer than 8 sources
+(``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2); ``new-nofill`` =
 ``robust`` without the track fill (motion on)."""
 
 
@@ -297,7 +302,9 @@ def run_config(
                                         min_track_frames=config.robust.min_track_frames,
                                         max_mask_gap=config.robust.max_mask_gap,
                                         track_fill_window=config.robust.track_fill_window,
-                                        track_fill_min_views=config.robust.track_fill_min_views)
+                                        track_fill_min_views=config.robust.track_fill_min_views,
+                                        few_view_min_sources=config.robust.few_view_min_sources,
+                                        few_view_max_extra=config.robust.few_view_max_extra)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
     for target in targets:

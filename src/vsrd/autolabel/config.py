@@ -372,6 +372,17 @@ class RobustConfig:
     (``track_filled_ids``). 0 = off (released code: only ids with a target-frame mask)."""
     track_fill_min_views: int = 4
     """...the fewest source views with the id's mask."""
+    few_view_min_sources: int = 0
+    """Extra source views for cars the target's evenly spread sources barely see (a near car
+    seen only in the few frames around the target): an instance of the target with a mask
+    (target limits) in fewer than this many source frames gets the frames of the co-visibility
+    window where it has one, nearest the target first, as extra source views of the target
+    (:func:`vsrd.autolabel.targets.few_view_sources`; at most ``few_view_max_extra`` per
+    target; every instance is fitted to them as to any source view). Logged at INFO; the
+    record's ``source_frames`` list them. 0 = off (released code: ``num_sources`` spread
+    evenly)."""
+    few_view_max_extra: int = 4
+    """...the most extra source frames per target."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least

@@ -319,6 +319,47 @@ def track_fill_ids(
     ))
 
 
+def few_view_sources(
+    visible: dict[int, tuple[int, ...]],
+    instance_ids: tuple[int, ...],
+    source_frames: tuple[int, ...],
+    window: list[int],
+    min_views: int,
+    max_extra: int,
+    target_frame: int | None = None,
+) -> tuple[int, ...]:
+    """Extra source frames for the instances the evenly spread sources barely see (a near car
+    seen only in the few frames around the target): per instance in fewer than ``min_views``
+    of ``source_frames`` (fewest first), the frames of ``window`` where it has a mask, nearest
+    the target first, until it has ``min_views`` or ``max_extra`` frames are added in all.
+
+    Returns the added frames, sorted (none with ``min_views`` 0).
+
+    >>> visible = {0: (1,), 1: (1, 2), 2: (1, 2), 3: (1, 2), 4: (1,), 5: (1,), 6: (1,)}
+    >>> few_view_sources(visible, (1, 2), (0, 4, 6), [0, 1, 3, 4, 5, 6], 3, 4, target_frame=2)
+    (1, 3)
+    """
+    if min_views <= 0 or max_extra <= 0:
+        return ()
+    position = {frame: index for index, frame in enumerate(visible)}
+    centre = position[target_frame] if target_frame is not None else 0
+    chosen = set(source_frames)
+    added: list[int] = []
+
+    def views(instance_id: int) -> int:
+        return sum(instance_id in visible[frame] for frame in chosen)
+
+    for instance_id in sorted(instance_ids, key=lambda i: (views(i), i)):
+        candidates = sorted((f for f in window if f not in chosen and instance_id in visible[f]),
+                            key=lambda f: (abs(position[f] - centre), f))
+        for frame in candidates:
+            if views(instance_id) >= min_views or len(added) >= max_extra:
+                break
+            chosen.add(frame)
+            added.append(frame)
+    return tuple(sorted(added))
+
+
 def find_targets(
     ids_by_frame: dict[int, tuple[int, ...]],
     config: TargetConfig,
@@ -327,6 +368,8 @@ def find_targets(
     max_mask_gap: int = 0,
     track_fill_window: int = 0,
     track_fill_min_views: int = 4,
+    few_view_min_sources: int = 0,
+    few_view_max_extra: int = 4,
 ) -> tuple[list[Target], list[SkippedTarget]]:
     """All targets of a sequence and the groups skipped for lack of sources.
 
@@ -342,6 +385,10 @@ def find_targets(
             sources bracket within that many frames, in that many sources, become instances of
             the target (:func:`track_fill_ids`), each logged at WARNING; 0 (the released code)
             adds none. The groups and sources do not change.
+        few_view_min_sources, few_view_max_extra: instances of the target with a mask in fewer
+            than that many sources get extra source frames of the co-visibility window
+            (:func:`few_view_sources`, at most ``few_view_max_extra`` per target), logged at
+            INFO; 0 (the released code) adds none.
     """
     original = ids_by_frame
     ids_by_frame, dropped = drop_short_tracks(ids_by_frame, min_track_frames)
@@ -390,13 +437,20 @@ def find_targets(
                 "unknown for them (track_fill_window=%d)", sequence_name, target_frame,
                 ", ".join(map(str, filled)), track_fill_window, track_fill_window,
             )
+        instance_ids = tuple(sorted({i for i in key if i in visible[target_frame]} | set(filled)))
+        extra = few_view_sources(visible, instance_ids, sources, window, few_view_min_sources,
+                                 few_view_max_extra, target_frame)
+        if extra:
+            log.info("%s: target %d: extra source frames %s for instances seen in fewer than %d "
+                     "sources (few_view_min_sources)", sequence_name, target_frame,
+                     ", ".join(map(str, extra)), few_view_min_sources)
+            sources = tuple(sorted(set(sources) | set(extra)))
         targets.append(Target(
             sequence=sequence_name,
             target_frame=target_frame,
             group_frames=group,
             source_frames=sources,
-            instance_ids=tuple(sorted(
-                {i for i in key if i in visible[target_frame]} | set(filled))),
+            instance_ids=instance_ids,
             dropped_ids=tuple(sorted((short | set(missing)) - set(filled))),
             gap_filled_ids=tuple(sorted(
                 i for i in key if i not in missing and any(i not in visible[f] for f in group)
