@@ -138,6 +138,9 @@ CONFIGS = {
     "new-static+ids+cut+fill+few": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, few_view_min_sources=8, few_view_max_extra=4),
+    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -160,7 +163,9 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
 ``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``+fill+few`` =
 ``+fill`` with extra source views for cars seen in fewer than 8 sources
-(``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2); ``new-nofill`` =
+(``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2, not kept);
+``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
+``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round); ``new-nofill`` =
 ``robust`` without the track fill (motion on)."""
 
 

@@ -383,6 +383,16 @@ class RobustConfig:
     evenly)."""
     few_view_max_extra: int = 4
     """...the most extra source frames per target."""
+    near_yaw_hypotheses: int = 0
+    """Yaw hypotheses for near cars: the mask start's boxes nearer than ``near_yaw_depth`` are
+    refitted from their yaw plus ``k pi / near_yaw_hypotheses`` (projection loss only) and take
+    the hypothesis of lowest loss where it beats their own yaw's by more than the relative
+    ``near_yaw_margin`` (:func:`vsrd.autolabel.loop.with_near_yaw_hypotheses`). 0 = off
+    (released code: the start's one yaw)."""
+    near_yaw_depth: float = 10.0
+    """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
+    near_yaw_margin: float = 0.0
+    """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least

@@ -142,6 +142,59 @@ def fit_hypotheses(
         return best_loss, best * num_boxes + torch.arange(num_boxes, device=best.device)
 
 
+def fit_yaw_hypotheses(
+    centre: Float[Tensor, "N 3"],
+    size: Float[Tensor, "N 3"],
+    yaw: Float[Tensor, " N"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    mask_visible: Bool[Tensor, "V N"],
+    aligned_to_view: Float[Tensor, "V 4 4"],
+    intrinsics: Float[Tensor, "3 3"],
+    image_size: tuple[int, int],
+    location_range: tuple[tuple[float, float], ...],
+    half_size_range: tuple[tuple[float, float], ...],
+    *,
+    config: InitialisationConfig = InitialisationConfig(),
+    near: float = 0.1,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+    project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
+) -> tuple[Float[Tensor, "K N 3"], Float[Tensor, "K N 3"], Float[Tensor, "K N"], Float[Tensor, "K N"]]:
+    """Every hypothesis of :func:`refine_by_projection` (``K = yaw_hypotheses`` yaws per box,
+    ``yaw + k pi / K``), each fitted to the multi-view projection loss alone.
+
+    Returns:
+        ``(centre, size, yaw, loss)`` of all ``K`` hypotheses per box (hypothesis-major),
+        gravity-aligned frame, detached; ``loss`` the final per-box projection loss.
+    """
+    num_boxes, hypotheses = centre.shape[0], max(config.yaw_hypotheses, 1)
+    offsets = torch.arange(hypotheses, dtype=centre.dtype) * (math.pi / hypotheses)
+    all_yaw = (yaw[None, :] + offsets[:, None]).reshape(-1)
+    boxes = BoxParameters(
+        num_boxes * hypotheses, location_range, half_size_range,
+        centre.detach().repeat(hypotheses, 1), size.detach().repeat(hypotheses, 1), all_yaw,
+    ).to(centre.device)
+    optimizer = torch.optim.Adam(boxes.parameters(), lr=config.search_lr)
+    targets = mask_boxes.repeat(1, hypotheses, 1)
+    visible = mask_visible.repeat(1, hypotheses)
+
+    def per_box_loss() -> Tensor:
+        box_centre, box_size, box_yaw = boxes.decode()
+        projected, _ = project(
+            box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
+        )
+        return projection_loss_per_instance(
+            projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
+        )
+
+    fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses, num_boxes)
+    with torch.no_grad():
+        loss = per_box_loss().reshape(hypotheses, num_boxes)
+        box_centre, box_size, box_yaw = boxes.decode()
+        return (box_centre.reshape(hypotheses, num_boxes, 3), box_size.reshape(hypotheses, num_boxes, 3),
+                box_yaw.reshape(hypotheses, num_boxes), loss)
+
+
 def refine_by_projection(
     centre: Float[Tensor, "N 3"],
     size: Float[Tensor, "N 3"],
@@ -173,29 +226,14 @@ def refine_by_projection(
     Returns:
         ``(centre, size, yaw)`` of the winning hypotheses, gravity-aligned frame, detached.
     """
-    num_boxes, hypotheses = centre.shape[0], max(config.yaw_hypotheses, 1)
+    num_boxes = centre.shape[0]
     if num_boxes == 0:
         return centre, size, yaw
-    offsets = torch.arange(hypotheses, dtype=centre.dtype) * (math.pi / hypotheses)
-    all_yaw = (yaw[None, :] + offsets[:, None]).reshape(-1)
-    boxes = BoxParameters(
-        num_boxes * hypotheses, location_range, half_size_range,
-        centre.detach().repeat(hypotheses, 1), size.detach().repeat(hypotheses, 1), all_yaw,
-    ).to(centre.device)
-    optimizer = torch.optim.Adam(boxes.parameters(), lr=config.search_lr)
-    targets = mask_boxes.repeat(1, hypotheses, 1)
-    visible = mask_visible.repeat(1, hypotheses)
-
-    def per_box_loss() -> Tensor:
-        box_centre, box_size, box_yaw = boxes.decode()
-        projected, _ = project(
-            box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
-        )
-        return projection_loss_per_instance(
-            projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
-        )
-
-    _, index = fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses, num_boxes)
-    with torch.no_grad():
-        box_centre, box_size, box_yaw = boxes.decode()
-        return box_centre[index], box_size[index], box_yaw[index]
+    all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
+        centre, size, yaw, mask_boxes, mask_visible, aligned_to_view, intrinsics, image_size,
+        location_range, half_size_range, config=config, near=near, huber_weight=huber_weight,
+        diou_weight=diou_weight, project=project,
+    )
+    best = loss.min(dim=0).indices  # the first of equal losses
+    column = torch.arange(num_boxes, device=best.device)
+    return all_centre[best, column], all_size[best, column], all_yaw[best, column]

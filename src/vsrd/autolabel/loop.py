@@ -14,6 +14,7 @@ ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -39,21 +40,25 @@ from vsrd.autolabel.components import (
     components_for,
     dense_distances,
     dense_sections,
+    fast_settings,
     project_view_boxes,
     ray_poses,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
+from vsrd.autolabel.initialisation import fit_yaw_hypotheses
 from vsrd.autolabel.losses import projection_loss, silhouette_loss, silhouette_loss_part
 from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
     bounded_mask_boxes,
+    clearance_projected_boxes,
     interpolated_mask_boxes,
     project_mask_boxes,
     robust_projection_loss,
     silhouette_ray_weights,
+    near_yaw_choice,
     track_outlier_views,
     weighted_silhouette_loss,
 )
@@ -393,6 +398,8 @@ def optimise_target(
         # The initialisation is a few small CPU problems; the loop runs on ``device``.
         cpu_views = views.to("cpu")
         start = INITIALISERS[parts.initialiser](cpu_views, config)
+        if parts.initialiser == "mask_start":
+            start = with_near_yaw_hypotheses(start, cpu_views, config)
         start, motion = MOTION_STARTS[parts.motion](start, cpu_views, config, parts.initialiser)
         scene = build_scene(start, config, motion).to(device)
     views = views.to(device)
@@ -520,6 +527,49 @@ def with_track_fill(
                else views.unknown.clone())
     unknown[0] |= filled
     return dataclasses.replace(views, mask_boxes=mask_boxes, unknown=unknown), filled
+
+
+def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: AutolabelConfig) -> BoxStart:
+    """With ``config.robust.near_yaw_hypotheses`` (> 0): the mask start's boxes nearer than
+    ``near_yaw_depth`` (metres, in the x-z plane of the target's aligned frame) are refitted
+    from their yaw plus ``k pi / K`` (``K`` = ``near_yaw_hypotheses``; projection loss only,
+    :func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) and take the hypothesis with the
+    lowest loss where it beats their own yaw's by more than the relative ``near_yaw_margin``
+    (:func:`~vsrd.autolabel.robust.near_yaw_choice`). A near car seen in a few views and cut by
+    the border keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
+    ``InitialisationConfig.yaw_hypotheses`` 1, and the silhouette fit does not turn it back).
+    Logged at INFO. Unchanged start when off."""
+    robust = config.robust
+    if robust.near_yaw_hypotheses <= 1 or len(start[2]) == 0:
+        return start
+    near = torch.linalg.vector_norm(start[0][:, [0, 2]], dim=-1) < robust.near_yaw_depth
+    if not bool(near.any()):
+        return start
+    init = dataclasses.replace(fast_settings(config).initialisation,
+                               yaw_hypotheses=robust.near_yaw_hypotheses)
+    all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
+        *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
+        views.image_size, config.boxes.location_range, config.boxes.half_size_range,
+        config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
+        diou_weight=config.losses.diou_weight,
+        project=functools.partial(clearance_projected_boxes, config=robust),
+    )
+    choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
+    turned = torch.nonzero(choice > 0).flatten().tolist()
+    if not turned:
+        return start
+    log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection loss "
+             "%s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
+             ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
+             ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
+             ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
+    column = torch.arange(len(choice))
+    pick = choice > 0
+    centre, size, yaw = (value.clone() for value in start)
+    centre[pick] = all_centre[choice, column][pick].to(centre.dtype)
+    size[pick] = all_size[choice, column][pick].to(size.dtype)
+    yaw[pick] = all_yaw[choice, column][pick].to(yaw.dtype)
+    return centre, size, yaw
 
 
 def match_target_view(

@@ -28,7 +28,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import torch
-from jaxtyping import Bool, Float
+from jaxtyping import Bool, Float, Int
 from torch import Tensor
 
 from vsrd.autolabel.config import RobustConfig
@@ -578,3 +578,20 @@ def interpolated_mask_boxes(
             near = seen.nonzero().flatten()
             result[n] = mask_boxes[near[offset[near].abs().argmin()], n]
     return result
+
+
+
+def near_yaw_choice(
+    loss: Float[Tensor, "K N"], near: Bool[Tensor, " N"], margin: float
+) -> Int[Tensor, " N"]:
+    """Per box, the yaw hypothesis with the lowest projection loss where the box is ``near`` and
+    that loss is below hypothesis 0's (the start's own yaw, refitted) by more than the relative
+    ``margin``; hypothesis 0 otherwise.
+
+    >>> loss = torch.tensor([[10.0, 10.0, 10.0], [8.0, 9.95, 5.0]])
+    >>> near_yaw_choice(loss, torch.tensor([True, True, False]), 0.01).tolist()
+    [1, 0, 0]
+    """
+    best_loss, best = loss.min(dim=0)
+    better = best_loss < loss[0] * (1.0 - margin)
+    return torch.where(near & better, best, torch.zeros_like(best))
