@@ -98,9 +98,10 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set;
     cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
     set, and the target-frame track fill (``track_fill_window``, in ``robust`` since the
-    2026-12-18 night round) likewise, so the configurations of the earlier rows keep their
-    meaning."""
-    pieces = {"cut_edge_px": 0, "track_fill_window": 0, **pieces}
+    2026-12-18 night round) likewise, and the near cars' yaw hypotheses (``near_yaw_hypotheses``,
+    in ``robust`` since the second night round) too, so the configurations of the earlier rows
+    keep their meaning."""
+    pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0, **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -109,7 +110,9 @@ CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, track_fill_window=0)),
+        robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
+    "new-noyaw": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, near_yaw_hypotheses=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
     "+unknown": fast_with(missing_mask_unknown=True),
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
@@ -165,8 +168,10 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+fill`` with extra source views for cars seen in fewer than 8 sources
 (``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2, not kept);
 ``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
-``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round); ``new-nofill`` =
-``robust`` without the track fill (motion on)."""
+``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round, then put in ``robust``);
+``new-noyaw`` = ``robust`` without those yaw hypotheses (motion on); ``new-nofill`` =
+``robust`` without the track fill (motion on; nor the near yaw hypotheses: the night round's
+``robust`` before the fill)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

@@ -59,7 +59,9 @@ def test_near_yaw_choice_needs_a_near_box_and_a_clearly_lower_loss():
     assert near_yaw_choice(loss, near, 0.0).tolist() == [1, 1, 0, 0]
 
 
-def test_near_yaw_hypotheses_are_off_in_paper_and_fast():
+def test_near_yaw_hypotheses_are_off_in_paper_and_fast_and_on_in_robust():
+    assert robust_preset().robust.near_yaw_hypotheses == 4
+    assert robust_preset().robust.near_yaw_depth == 10.0
     assert RobustConfig().near_yaw_hypotheses == 0
     assert paper_preset().robust.near_yaw_hypotheses == 0
     assert fast_preset().robust.near_yaw_hypotheses == 0

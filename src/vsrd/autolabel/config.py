@@ -547,7 +547,9 @@ def robust_preset() -> AutolabelConfig:
     pose, 83.9 -> 89.3 on exact data), and cars with no mask of their own in the target frame
     (merged into a neighbour's id there, or missed) labeled from their track's masks around it
     (``track_fill_window=4``, ``track_fill_min_views=4``; segmenter + pose 68.6 -> 75.7, exact
-    89.3 unchanged). Not the default: in the per-piece bench only the
+    89.3 unchanged), and near cars' starts (< 10 m) refitted from 4 yaws, taking one of 10 %
+    lower projection loss (``near_yaw_hypotheses=4``; segmenter + pose 75.7 -> 78.7, exact
+    89.3 -> 91.9). Not the default: in the per-piece bench only the
     confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
@@ -555,6 +557,7 @@ def robust_preset() -> AutolabelConfig:
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
+        near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
     ))
 
 
