@@ -98,9 +98,10 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     """The ``robust`` preset, motion model off, with some more :class:`RobustConfig` fields set;
     cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
     set, and the target-frame track fill (``track_fill_window``, in ``robust`` since the
-    2026-12-18 night round) likewise, so the configurations of the earlier rows keep their
-    meaning."""
-    pieces = {"cut_edge_px": 0, "track_fill_window": 0, **pieces}
+    2026-12-18 night round) likewise, and the near cars' yaw hypotheses (``near_yaw_hypotheses``,
+    in ``robust`` since the second night round) too, so the configurations of the earlier rows
+    keep their meaning."""
+    pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0, **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -109,7 +110,9 @@ CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, track_fill_window=0)),
+        robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
+    "new-noyaw": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, near_yaw_hypotheses=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
     "+unknown": fast_with(missing_mask_unknown=True),
     "+clearance": fast_with(ground_clearance=0.25, fill_under_body=True),
@@ -149,6 +152,12 @@ CONFIGS = {
     "new-static+ids+cut+poserot": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, pose_correction=True,
         pose_correction_weight=0.1, pose_correction_sigma_translation=1e-4),
+    "new-static+ids+cut+fill+few": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, few_view_min_sources=8, few_view_max_extra=4),
+    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -169,8 +178,14 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+spikes`` = ``+cut`` with track-outlier source views unknown (``track_outlier_growth`` 0.25 /
 0.5 / 0.15 with ``track_outlier_spike`` 0.1; late-evening round, not kept); ``+fill`` /
 ``+fill8`` = ``+cut`` with the target-frame track fill (``track_fill_window`` 4 / 8 frames,
-``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``new-nofill`` =
-``robust`` without the track fill (motion on); ``+pose`` /
+``track_fill_min_views`` 4; ``+fill`` = today's ``robust`` preset, motion off); ``+fill+few`` =
+``+fill`` with extra source views for cars seen in fewer than 8 sources
+(``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2, not kept);
+``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
+``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round, then put in ``robust``);
+``new-noyaw`` = ``robust`` without those yaw hypotheses (motion on); ``new-nofill`` =
+``robust`` without the track fill (motion on; nor the near yaw hypotheses: the night round's
+``robust`` before the fill); ``+pose`` /
 ``+pose0.1`` / ``+pose0.01`` = ``+cut`` with per-view pose corrections (``pose_correction``,
 penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees),
 ``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held), ``+pose0.1-inloop``
@@ -316,7 +331,9 @@ def run_config(
                                         min_track_frames=config.robust.min_track_frames,
                                         max_mask_gap=config.robust.max_mask_gap,
                                         track_fill_window=config.robust.track_fill_window,
-                                        track_fill_min_views=config.robust.track_fill_min_views)
+                                        track_fill_min_views=config.robust.track_fill_min_views,
+                                        few_view_min_sources=config.robust.few_view_min_sources,
+                                        few_view_max_extra=config.robust.few_view_max_extra)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
     for target in targets:

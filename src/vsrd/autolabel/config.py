@@ -372,6 +372,27 @@ class RobustConfig:
     (``track_filled_ids``). 0 = off (released code: only ids with a target-frame mask)."""
     track_fill_min_views: int = 4
     """...the fewest source views with the id's mask."""
+    few_view_min_sources: int = 0
+    """Extra source views for cars the target's evenly spread sources barely see (a near car
+    seen only in the few frames around the target): an instance of the target with a mask
+    (target limits) in fewer than this many source frames gets the frames of the co-visibility
+    window where it has one, nearest the target first, as extra source views of the target
+    (:func:`vsrd.autolabel.targets.few_view_sources`; at most ``few_view_max_extra`` per
+    target; every instance is fitted to them as to any source view). Logged at INFO; the
+    record's ``source_frames`` list them. 0 = off (released code: ``num_sources`` spread
+    evenly)."""
+    few_view_max_extra: int = 4
+    """...the most extra source frames per target."""
+    near_yaw_hypotheses: int = 0
+    """Yaw hypotheses for near cars: the mask start's boxes nearer than ``near_yaw_depth`` are
+    refitted from their yaw plus ``k pi / near_yaw_hypotheses`` (projection loss only) and take
+    the hypothesis of lowest loss where it beats their own yaw's by more than the relative
+    ``near_yaw_margin`` (:func:`vsrd.autolabel.loop.with_near_yaw_hypotheses`). 0 = off
+    (released code: the start's one yaw)."""
+    near_yaw_depth: float = 10.0
+    """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
+    near_yaw_margin: float = 0.0
+    """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least
@@ -543,7 +564,9 @@ def robust_preset() -> AutolabelConfig:
     pose, 83.9 -> 89.3 on exact data), and cars with no mask of their own in the target frame
     (merged into a neighbour's id there, or missed) labeled from their track's masks around it
     (``track_fill_window=4``, ``track_fill_min_views=4``; segmenter + pose 68.6 -> 75.7, exact
-    89.3 unchanged). Not the default: in the per-piece bench only the
+    89.3 unchanged), and near cars' starts (< 10 m) refitted from 4 yaws, taking one of 10 %
+    lower projection loss (``near_yaw_hypotheses=4``; segmenter + pose 75.7 -> 78.7, exact
+    89.3 -> 91.9). Not the default: in the per-piece bench only the
     confidence gained on noisy data without a loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
@@ -551,6 +574,7 @@ def robust_preset() -> AutolabelConfig:
         ground_clearance=0.25, fill_under_body=True, min_track_frames=3,
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
+        near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
     ))
 
 
