@@ -20,7 +20,7 @@ the rest of the renderer as it is:
 
 The numbers are autograd's up to float round-off (tests: values, point gradients and the
 second-order gradients of boxes and weights). The kernel is compiled once per process and field
-shape (dynamic point counts); if compiling fails (no C++ compiler, say), a warning is logged and
+shape (dynamic point counts; a C++ wrapper on the CPU, which releases the GIL); if compiling fails (no C++ compiler, say), a warning is logged and
 the field falls back to autograd's path for the rest of the process.
 """
 
@@ -106,47 +106,56 @@ def value_and_gradient(
     return residual, gradient
 
 
-_COMPILE_LOCK = threading.Lock()
-_DISABLED: list[str] = []  # the reason, once compiling failed in this process
-_WARM: set[Callable] = set()  # kernels compiled (called once) in this process
-
-
 def _value_only(*args, **kwargs) -> Tensor:
     """:func:`value_and_gradient`'s residual alone (the compiler drops the gradient's code)."""
     return inspect.unwrap(value_and_gradient)(*args, **kwargs)[0]
 
 
+CPU_COMPILE_OPTIONS = {"cpp_wrapper": True}
+"""Inductor options of the CPU kernels: a C++ wrapper, which releases the GIL while a kernel
+runs, so that ``paper``'s chunk threads render side by side (the default Python wrapper holds
+it: two chunk threads ran no faster than one); it also lowers the per-call overhead."""
+_COMPILE_LOCK = threading.Lock()
+_DISABLED: list[str] = []  # the reason, once compiling failed in this process
+_WARM: set[Callable] = set()  # kernels compiled (called once) in this process
+
+
 @functools.cache
-def _compiled(layers: tuple[tuple[int, int], ...], octaves: int, distance_scale: float,
-              output_offset: float, mirror_axis: int, value_only: bool = False) -> Callable:
-    """The compiled kernel of one field shape (cached per process): ``(R, G)``, or ``R`` alone
-    for the renderer's no-gradient coarse pass."""
-    # The undecorated function: a runtime type checker (the tests' jaxtyping hook) cannot check
+def _compiled(value_only: bool, device_type: str) -> Callable:
+    """The compiled kernel: ``(R, G)``, or ``R`` alone for the renderer's no-gradient coarse
+    pass, per device type (cached per process). Each is its own function, so dynamo keeps a
+    cache per kernel; the field's shape arguments are Python constants it specialises on, the
+    point count is marked dynamic at each call (:func:`_call`)."""
+    # The undecorated functions: a runtime type checker (the tests' jaxtyping hook) cannot check
     # the fake tensors that dynamo traces with.
-    function = _value_only if value_only else inspect.unwrap(value_and_gradient)
-    kernel = functools.partial(function, layers=layers, octaves=octaves,
-                               distance_scale=distance_scale, output_offset=output_offset,
-                               mirror_axis=mirror_axis)
-    return torch.compile(kernel, dynamic=True)
+    function = inspect.unwrap(_value_only if value_only else value_and_gradient)
+    options = dict(CPU_COMPILE_OPTIONS) if device_type == "cpu" else {}
+    return torch.compile(function, options=options)
+
+
+def _call(kernel: Callable, points: Tensor, weights: Tensor, shape: dict):
+    """``kernel(points, weights, **shape)`` with the point count dynamic (one compile for all)."""
+    torch._dynamo.mark_dynamic(points, 0)
+    return kernel(points, weights, **shape)
 
 
 class _ValueAndGradient(torch.autograd.Function):
     """``(R, G)`` of the compiled kernel; the kernel's own graph is kept for the backward."""
 
     @staticmethod
-    def forward(ctx, local_points: Tensor, weights: Tensor, kernel: Callable):
+    def forward(ctx, local_points: Tensor, weights: Tensor, kernel: Callable, shape: dict):
         ctx.set_materialize_grads(False)
         with torch.enable_grad():
             points = local_points.detach().requires_grad_(local_points.requires_grad)
             leaf_weights = weights.detach().requires_grad_(weights.requires_grad)
-            residual, gradient = kernel(points, leaf_weights)
+            residual, gradient = _call(kernel, points, leaf_weights, shape)
         ctx.graph = (points, leaf_weights, residual, gradient)
         return residual.detach(), gradient.detach()
 
     @staticmethod
     def backward(ctx, grad_residual: Tensor | None, grad_gradient: Tensor | None):
         if grad_residual is None and grad_gradient is None:
-            return None, None, None
+            return None, None, None, None
         points, weights, residual, gradient = ctx.graph
         pairs = [(out, grad) for out, grad in ((residual, grad_residual), (gradient, grad_gradient))
                  if grad is not None]
@@ -155,7 +164,7 @@ class _ValueAndGradient(torch.autograd.Function):
                                          [grad for _, grad in pairs], allow_unused=True))
         ctx.graph = None
         return (next(grads) if points.requires_grad else None,
-                next(grads) if weights.requires_grad else None, None)
+                next(grads) if weights.requires_grad else None, None, None)
 
 
 class _PointGradient(torch.autograd.Function):
@@ -195,15 +204,16 @@ def compiled_residual(
     if local_points.shape[0] < MIN_POINTS or _DISABLED:
         return eager(local_points, weights)
     needs_graph = torch.is_grad_enabled() and (local_points.requires_grad or weights.requires_grad)
-    kernel = _compiled(tuple(layers), octaves, float(distance_scale), float(output_offset),
-                       mirror_axis, value_only=not needs_graph)
+    kernel = _compiled(not needs_graph, local_points.device.type)
+    shape = dict(layers=tuple(layers), octaves=octaves, distance_scale=float(distance_scale),
+                 output_offset=float(output_offset), mirror_axis=mirror_axis)
     try:
         # The first call compiles: one caller at a time (chunk threads); later calls run side by
         # side.
         with _COMPILE_LOCK if kernel not in _WARM else contextlib.nullcontext():
             if not needs_graph:
-                return kernel(local_points, weights)
-            residual, gradient = _ValueAndGradient.apply(local_points, weights, kernel)
+                return _call(kernel, local_points, weights, shape)
+            residual, gradient = _ValueAndGradient.apply(local_points, weights, kernel, shape)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, say so
         _DISABLED.append(repr(error))
         LOGGER.warning("compiled residual kernel unavailable (%s); using autograd's path "
