@@ -71,10 +71,10 @@ def _second_order(field: ResidualDistanceField, residual_of) -> tuple[torch.Tens
 def test_point_gradient_wiring_gives_autograds_second_order_gradients():
     field = _field()
     shape = _shape(field)
-    kernel = value_and_gradient
+    kernel = lambda points, weights: value_and_gradient(points, weights, **shape)  # noqa: E731
 
     def wired(local, weights):
-        value, gradient = _ValueAndGradient.apply(local, weights, kernel, shape)
+        value, gradient = _ValueAndGradient.apply(local, weights, kernel)
         return _PointGradient.apply(local, value, [gradient])
 
     expected = _second_order(field, field._instance_field)
@@ -88,7 +88,7 @@ def test_plain_backward_through_the_wiring_is_first_order_autograd():
     """Without a graph-building pass, the value's own graph carries the weight gradient."""
     field = _field()
     shape = _shape(field)
-    kernel = value_and_gradient
+    kernel = lambda points, weights: value_and_gradient(points, weights, **shape)  # noqa: E731
     points = _points().requires_grad_(True)
 
     def gradients(residual_of):
@@ -98,7 +98,7 @@ def test_plain_backward_through_the_wiring_is_first_order_autograd():
         return points.grad.clone(), field.embeddings.grad.clone()
 
     def wired(local, weights):
-        value, gradient = _ValueAndGradient.apply(local, weights, kernel, shape)
+        value, gradient = _ValueAndGradient.apply(local, weights, kernel)
         return _PointGradient.apply(local, value, [gradient])
 
     for got, want in zip(gradients(wired), gradients(field._instance_field)):
@@ -123,7 +123,7 @@ def test_compiled_field_matches_autograds():
 
 def test_failed_compile_falls_back_to_autograd_with_a_warning(monkeypatch, caplog):
     def broken(*args, **kwargs):
-        def kernel(points, weights, **shape):
+        def kernel(points, weights):
             raise RuntimeError("no compiler here")
         return kernel
 

@@ -121,41 +121,39 @@ _WARM: set[Callable] = set()  # kernels compiled (called once) in this process
 
 
 @functools.cache
-def _compiled(value_only: bool, device_type: str) -> Callable:
-    """The compiled kernel: ``(R, G)``, or ``R`` alone for the renderer's no-gradient coarse
-    pass, per device type (cached per process). Each is its own function, so dynamo keeps a
-    cache per kernel; the field's shape arguments are Python constants it specialises on, the
-    point count is marked dynamic at each call (:func:`_call`)."""
+def _compiled(value_only: bool, device_type: str, layers: tuple[tuple[int, int], ...],
+              octaves: int, distance_scale: float, output_offset: float,
+              mirror_axis: int) -> Callable:
+    """The compiled kernel of one field shape: ``(R, G)``, or ``R`` alone for the renderer's
+    no-gradient coarse pass (cached per process). The shape is bound as constants, the point
+    count is dynamic; on the CPU a C++ wrapper (:data:`CPU_COMPILE_OPTIONS`)."""
     # The undecorated functions: a runtime type checker (the tests' jaxtyping hook) cannot check
     # the fake tensors that dynamo traces with.
     function = inspect.unwrap(_value_only if value_only else value_and_gradient)
+    kernel = functools.partial(function, layers=layers, octaves=octaves,
+                               distance_scale=distance_scale, output_offset=output_offset,
+                               mirror_axis=mirror_axis)
     options = dict(CPU_COMPILE_OPTIONS) if device_type == "cpu" else {}
-    return torch.compile(function, options=options)
-
-
-def _call(kernel: Callable, points: Tensor, weights: Tensor, shape: dict):
-    """``kernel(points, weights, **shape)`` with the point count dynamic (one compile for all)."""
-    torch._dynamo.mark_dynamic(points, 0)
-    return kernel(points, weights, **shape)
+    return torch.compile(kernel, dynamic=True, options=options)
 
 
 class _ValueAndGradient(torch.autograd.Function):
     """``(R, G)`` of the compiled kernel; the kernel's own graph is kept for the backward."""
 
     @staticmethod
-    def forward(ctx, local_points: Tensor, weights: Tensor, kernel: Callable, shape: dict):
+    def forward(ctx, local_points: Tensor, weights: Tensor, kernel: Callable):
         ctx.set_materialize_grads(False)
         with torch.enable_grad():
             points = local_points.detach().requires_grad_(local_points.requires_grad)
             leaf_weights = weights.detach().requires_grad_(weights.requires_grad)
-            residual, gradient = _call(kernel, points, leaf_weights, shape)
+            residual, gradient = kernel(points, leaf_weights)
         ctx.graph = (points, leaf_weights, residual, gradient)
         return residual.detach(), gradient.detach()
 
     @staticmethod
     def backward(ctx, grad_residual: Tensor | None, grad_gradient: Tensor | None):
         if grad_residual is None and grad_gradient is None:
-            return None, None, None, None
+            return None, None, None
         points, weights, residual, gradient = ctx.graph
         pairs = [(out, grad) for out, grad in ((residual, grad_residual), (gradient, grad_gradient))
                  if grad is not None]
@@ -164,7 +162,7 @@ class _ValueAndGradient(torch.autograd.Function):
                                          [grad for _, grad in pairs], allow_unused=True))
         ctx.graph = None
         return (next(grads) if points.requires_grad else None,
-                next(grads) if weights.requires_grad else None, None, None)
+                next(grads) if weights.requires_grad else None, None)
 
 
 class _PointGradient(torch.autograd.Function):
@@ -204,16 +202,15 @@ def compiled_residual(
     if local_points.shape[0] < MIN_POINTS or _DISABLED:
         return eager(local_points, weights)
     needs_graph = torch.is_grad_enabled() and (local_points.requires_grad or weights.requires_grad)
-    kernel = _compiled(not needs_graph, local_points.device.type)
-    shape = dict(layers=tuple(layers), octaves=octaves, distance_scale=float(distance_scale),
-                 output_offset=float(output_offset), mirror_axis=mirror_axis)
+    kernel = _compiled(not needs_graph, local_points.device.type, tuple(layers), octaves,
+                       float(distance_scale), float(output_offset), mirror_axis)
     try:
         # The first call compiles: one caller at a time (chunk threads); later calls run side by
         # side.
         with _COMPILE_LOCK if kernel not in _WARM else contextlib.nullcontext():
             if not needs_graph:
-                return _call(kernel, local_points, weights, shape)
-            residual, gradient = _ValueAndGradient.apply(local_points, weights, kernel, shape)
+                return kernel(local_points, weights)
+            residual, gradient = _ValueAndGradient.apply(local_points, weights, kernel)
     except Exception as error:  # noqa: BLE001 - any compiler failure: fall back, say so
         _DISABLED.append(repr(error))
         LOGGER.warning("compiled residual kernel unavailable (%s); using autograd's path "
