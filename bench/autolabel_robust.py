@@ -135,6 +135,10 @@ CONFIGS = {
     "new-static+ids+cut+fill": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4),
+    "new-static+ids+cut+fill+yaw+reject": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        view_reject_factor=1.5),
     "new-static+ids+cut+fill8": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=8,
         track_fill_min_views=4),

@@ -293,6 +293,10 @@ class RobustConfig:
     """Smallest robust scale, in units of the per-view projection loss (about pixels)."""
     trim_fraction: float = 0.25
     """"trimmed": the worst this fraction of an instance's views get weight 0."""
+    view_reject_factor: float = 0.0
+    """Cauchy / Geman-McClure: a view whose residual exceeds this x the robust scale gets weight
+    0 (a merged or bad mask box that disagrees with the box the other views fit is dropped,
+    not only down-weighted; :func:`vsrd.autolabel.robust.robust_view_weights`). 0 = off."""
     edge_weights: bool = False
     """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
     edge's weight comes from that edge's residual against the instance's median residual of the

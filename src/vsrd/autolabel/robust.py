@@ -60,7 +60,10 @@ def robust_view_weights(
     Scale ``s_n = max(min_scale, scale_factor * median_v r_vn)`` over the views where instance
     ``n`` is visible; Cauchy ``w = 1 / (1 + (r/s)^2)``, Geman-McClure ``w = 1 / (1 + (r/s)^2)^2``,
     trimmed: 1 for all but the worst ``trim_fraction`` of the visible views (at least one view is
-    always kept). "none": 1 where visible.
+    always kept). "none": 1 where visible. With ``config.view_reject_factor > 0`` (Cauchy /
+    Geman-McClure), a view whose residual exceeds ``view_reject_factor * s_n`` gets weight 0:
+    the box is fitted to the other views alone (re-decided every step, so a view rejected
+    early comes back once the box agrees with it).
 
     Example:
         >>> r = torch.tensor([[1.0], [1.5], [1.2], [40.0]])
@@ -89,6 +92,9 @@ def robust_view_weights(
         weights = 1.0 / (1.0 + ratio) ** 2
     else:
         raise ValueError(f"unknown view weighting {config.view_weighting!r}")
+    if config.view_reject_factor > 0:
+        weights = torch.where(residual > config.view_reject_factor * scale[None, :],
+                              torch.zeros_like(weights), weights)
     return weights * visible_f
 
 
