@@ -20,8 +20,9 @@ the rest of the renderer as it is:
 
 The numbers are autograd's up to float round-off (tests: values, point gradients and the
 second-order gradients of boxes and weights). The kernel is compiled once per process and field
-shape (dynamic point counts; a C++ wrapper on the CPU, which releases the GIL); if compiling fails (no C++ compiler, say), a warning is logged and
-the field falls back to autograd's path for the rest of the process.
+shape (dynamic point counts; a C++ wrapper on the CPU, which releases the GIL); if compiling
+fails (no C++ compiler, say), a warning is logged and the field falls back to autograd's path
+for the rest of the process.
 """
 
 from __future__ import annotations
