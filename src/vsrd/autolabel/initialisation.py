@@ -132,14 +132,21 @@ def fit_hypotheses(
         the best hypothesis's final loss per box (N,), and its flat index into the K stacked
         boxes per box (N,) (the first of equal losses).
     """
+    minimise(per_box_loss, optimizer, steps)
+    with torch.no_grad():
+        best_loss, best = per_box_loss().reshape(hypotheses, num_boxes).min(dim=0)
+        return best_loss, best * num_boxes + torch.arange(num_boxes, device=best.device)
+
+
+def minimise(
+    per_box_loss: Callable[[], Float[Tensor, " K"]], optimizer: torch.optim.Optimizer, steps: int
+) -> None:
+    """``steps`` optimiser steps on the sum of the per-box losses."""
     for _ in range(steps):
         loss = per_box_loss()
         optimizer.zero_grad(set_to_none=True)
         loss.sum().backward()
         optimizer.step()
-    with torch.no_grad():
-        best_loss, best = per_box_loss().reshape(hypotheses, num_boxes).min(dim=0)
-        return best_loss, best * num_boxes + torch.arange(num_boxes, device=best.device)
 
 
 def fit_yaw_hypotheses(
@@ -187,7 +194,7 @@ def fit_yaw_hypotheses(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
         )
 
-    fit_hypotheses(per_box_loss, optimizer, config.search_steps, hypotheses, num_boxes)
+    minimise(per_box_loss, optimizer, config.search_steps)
     with torch.no_grad():
         loss = per_box_loss().reshape(hypotheses, num_boxes)
         box_centre, box_size, box_yaw = boxes.decode()
