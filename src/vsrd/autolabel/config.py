@@ -336,6 +336,24 @@ class RobustConfig:
     and of the nearest view after it by the factor ``1 + this`` (a merge comes and goes; a car
     seen whole after an occluder or the border cut it, or one the camera nears fast, stays
     large); 0 = any growth beyond the trend."""
+    merge_overlap: float = 0.0
+    """Masks that swallowed a neighbour (:func:`vsrd.autolabel.robust.merged_mask_targets`):
+    where instance ``j`` has no mask in a view but more than this share of its projected box
+    lies inside another instance ``i``'s mask box (its pixels merged into ``i``'s id, or hidden
+    behind ``i``), ``j``'s projection there must stay inside ``i``'s mask box (a projection
+    term with all four edges as inward bounds: only reaching beyond costs), and the edges of
+    ``i``'s mask box that ``j``'s projection reaches (``merge_edge_px``) are inward bounds for
+    ``i`` (its box may fall short of them at no cost: the mask there may be ``j``'s). Re-decided
+    every step from the current boxes. 0 = off (a missing mask carries no projection term)."""
+    merge_edge_px: float = 4.0
+    """An edge of ``i``'s mask box is reached by ``j`` when ``j``'s projected edge on that side
+    lies within this many pixels plus ``merge_edge_fraction`` of ``j``'s projected side of it."""
+    merge_edge_fraction: float = 0.15
+    """...see ``merge_edge_px``."""
+    merge_silhouette: bool = False
+    """With ``merge_overlap``: the absorbing instance's silhouette target is unknown (weight 0)
+    at the rays inside an absorbed instance's projected box in that view
+    (:func:`vsrd.autolabel.robust.absorbed_ray_known`): its mask there may be the other car's."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

@@ -53,9 +53,11 @@ from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
+    absorbed_ray_known,
     bounded_mask_boxes,
     clearance_projected_boxes,
     interpolated_mask_boxes,
+    merged_mask_targets,
     project_mask_boxes,
     robust_projection_loss,
     silhouette_ray_weights,
@@ -251,6 +253,12 @@ def silhouette_targets(
         huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
         unknown=None if views.unknown is None else views.unknown[:, instance_of_box],
     )
+    robust = config.robust
+    if robust.merge_overlap > 0 and robust.merge_silhouette:
+        known = absorbed_ray_known(projected, views.mask_boxes[:, instance_of_box],
+                                   views.mask_visible[:, instance_of_box], batch.views,
+                                   batch.pixels, robust)
+        weights = known.to(projected.dtype) if weights is None else weights * known
     return batch.targets[:, instance_of_box], weights
 
 
@@ -271,9 +279,13 @@ def loss_terms(
     losses, robust = config.losses, config.robust
     zero = projected.new_zeros(())
     mask_boxes = compared_mask_boxes(projected, views, instance_of_box)
-    mask_visible = views.mask_visible[:, instance_of_box]
+    has_mask = mask_visible = views.mask_visible[:, instance_of_box]
     if views.unknown is not None:  # track outliers: no projection term there
         mask_visible = mask_visible & ~views.unknown[:, instance_of_box]
+    if robust.merge_overlap > 0:  # merged masks: inward bounds, absorbed cars inside them
+        mask_boxes, mask_visible = merged_mask_targets(
+            projected, views.mask_boxes[:, instance_of_box], mask_boxes, has_mask, mask_visible,
+            robust)
     project_loss = projection_loss if robust.view_weighting == "none" else (
         lambda *args, **kwargs: robust_projection_loss(*args, config=robust, **kwargs))
     terms = {

@@ -241,6 +241,111 @@ def bounded_mask_boxes(
         return torch.where(cuts, beyond, mask_boxes)
 
 
+def absorbed_instances(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    has_mask: Bool[Tensor, "V N"],
+    config: RobustConfig,
+) -> tuple[Bool[Tensor, "V N"], Int[Tensor, "V N"]]:
+    """Which instances are absorbed by another's mask in each view, and by which
+    (``RobustConfig.merge_overlap``): instance ``j`` without a mask in view ``v`` whose
+    projected box (detached) has more than ``merge_overlap`` of its area inside the mask box of
+    an instance with a mask there; the absorber is the one holding the largest share (its
+    column; meaningless where not absorbed)."""
+    with torch.no_grad():
+        p = projected.detach()
+        low = torch.maximum(p[:, :, None, :2], mask_boxes[:, None, :, :2])
+        high = torch.minimum(p[:, :, None, 2:], mask_boxes[:, None, :, 2:])
+        overlap = (high - low).clamp(min=0).prod(dim=-1)  # (V, j, i)
+        sides = (p[..., 2:] - p[..., :2]).clamp(min=0)
+        share = overlap / sides.prod(dim=-1).clamp(min=1e-9)[:, :, None]
+        candidate = ((sides > 0).all(dim=-1) & ~has_mask)[:, :, None] & has_mask[:, None, :]
+        share = torch.where(candidate, share, torch.zeros_like(share))
+        best, absorber = share.max(dim=-1)
+        return best > config.merge_overlap, absorber
+
+
+def absorbed_ray_known(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    has_mask: Bool[Tensor, "V N"],
+    ray_views: Int[Tensor, " R"],
+    pixels: Float[Tensor, "R 2"],
+    config: RobustConfig,
+) -> Bool[Tensor, "R N"]:
+    """False where a ray's pixel lies inside the projected box of an instance absorbed in its
+    view (:func:`absorbed_instances`), for the absorbing instance: its mask there may be the
+    absorbed car's pixels, so its silhouette target there is unknown. True elsewhere."""
+    with torch.no_grad():
+        absorbed, absorber = absorbed_instances(projected, mask_boxes, has_mask, config)
+        p = projected.detach()[ray_views]  # (R, N, 4)
+        u, v = pixels[:, 0:1], pixels[:, 1:2]
+        inside = (u >= p[..., 0]) & (u <= p[..., 2]) & (v >= p[..., 1]) & (v <= p[..., 3])
+        inside = inside & absorbed[ray_views]  # (R, j)
+        hidden = torch.zeros_like(inside)
+        hidden.scatter_reduce_(1, absorber[ray_views], inside, reduce="amax")  # (R, i)
+        return ~hidden
+
+
+def merged_mask_targets(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    compared: Float[Tensor, "V N 4"],
+    has_mask: Bool[Tensor, "V N"],
+    visible: Bool[Tensor, "V N"],
+    config: RobustConfig,
+) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
+    """The projection loss's targets and views with merged masks read as bounds
+    (``RobustConfig.merge_overlap``; columns already matched to the boxes).
+
+    An instance ``j`` with no mask in view ``v`` is *absorbed* there by the instance ``i`` with
+    a mask whose mask box holds the largest share (more than ``merge_overlap``) of ``j``'s
+    projected box: ``j``'s pixels there are ``i``'s (merged), or hidden behind ``i``. Then
+    ``(v, j)`` gets a projection term against ``i``'s mask box with every edge an inward bound
+    (the projection may lie inside at no cost), and each edge of ``i``'s mask box that ``j``'s
+    projected edge on the same side comes within ``merge_edge_px + merge_edge_fraction x``
+    (``j``'s projected width or height) of becomes an inward bound for ``i`` (the mask may end
+    at ``j``'s outline, not at ``i``'s). Decided on the detached boxes of the step.
+
+    Args:
+        projected: the boxes' projections, pixels.
+        mask_boxes: the matched instances' mask boxes as they are (the decision's input).
+        compared: the targets so far (:func:`bounded_mask_boxes`: cut edges as outward bounds).
+        has_mask: whether the instance has a mask in the view.
+        visible: the views the projection loss uses so far (``has_mask`` less unknown masks).
+
+    Returns:
+        (targets, visible): ``compared`` with the inward bounds and the absorbed views' targets,
+        and ``visible`` with the absorbed views added.
+
+    Example:
+        >>> p = torch.tensor([[[10.0, 0.0, 30.0, 10.0], [25.0, 2.0, 40.0, 9.0]]])
+        >>> m = torch.tensor([[[12.0, 0.0, 40.0, 10.0], [0.0, 0.0, 0.0, 0.0]]])
+        >>> has = torch.tensor([[True, False]])
+        >>> t, v = merged_mask_targets(p, m, m, has, has, RobustConfig(merge_overlap=0.5))
+        >>> t.tolist(), v.tolist()
+        ([[[12.0, 0.0, 30.0, 10.0], [25.0, 2.0, 40.0, 9.0]]], [[True, True]])
+    """
+    with torch.no_grad():
+        p = projected.detach()
+        absorbed, absorber = absorbed_instances(p, mask_boxes, has_mask, config)
+        sides = (p[..., 2:] - p[..., :2]).clamp(min=0)
+        index = absorber[..., None].expand(-1, -1, 4)
+        absorber_box = mask_boxes.gather(1, index)  # (V, j, 4): i's mask box
+        tolerance = config.merge_edge_px + config.merge_edge_fraction * sides.repeat(1, 1, 2)
+        reaches = absorbed[..., None] & ((p - absorber_box).abs() <= tolerance)  # (V, j, 4)
+        swollen = torch.zeros_like(reaches)
+        swollen.scatter_reduce_(1, index, reaches, reduce="amax")  # (V, i, 4)
+        inner = torch.cat([torch.maximum(p[..., :2], mask_boxes[..., :2]),
+                           torch.minimum(p[..., 2:], mask_boxes[..., 2:])], dim=-1)
+        contained = torch.cat([torch.maximum(p[..., :2], absorber_box[..., :2]),
+                               torch.minimum(p[..., 2:], absorber_box[..., 2:])], dim=-1)
+        # A swollen edge that is also cut (an outward bound already) is free both ways.
+        targets = torch.where(swollen, torch.where(compared == mask_boxes, inner, p), compared)
+        targets = torch.where(absorbed[..., None], contained, targets)
+        return targets, visible | absorbed
+
+
 def silhouette_known(
     mask_visible: Bool[Tensor, "V N"],
     mask_boxes: Float[Tensor, "V N 4"],
