@@ -170,6 +170,10 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         merge_overlap=0.5, merge_silhouette=True),
+    "new-static+ids+cut+fill+yaw+merge+any": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        merge_overlap=0.5, track_fill_any_frame=True),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -344,6 +348,7 @@ def run_config(
                                         max_mask_gap=config.robust.max_mask_gap,
                                         track_fill_window=config.robust.track_fill_window,
                                         track_fill_min_views=config.robust.track_fill_min_views,
+                                        track_fill_any_frame=config.robust.track_fill_any_frame,
                                         few_view_min_sources=config.robust.few_view_min_sources,
                                         few_view_max_extra=config.robust.few_view_max_extra)
         targets = select_targets(planned, shard, count, spread=True)

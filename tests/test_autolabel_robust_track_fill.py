@@ -73,6 +73,23 @@ def test_track_fill_ids_need_masks_on_both_sides_and_enough_views():
     assert track_fill_ids(visible, 5, sources, window=0, min_views=1) == ()
 
 
+def test_track_fill_any_frame_brackets_with_the_targets_neighbours_not_only_its_sources():
+    """Sources spread 4 frames apart (0, 4, 8, 12): car 2, without a mask in target frame 6
+    only, has its nearest source masks 2 frames away; within a window of 1 only the target's
+    neighbours 5 and 7 hold it, which are not sources."""
+    visible = {f: (1, 2) for f in range(13)}
+    visible[6] = (1,)
+    sources = (0, 4, 8, 12)
+    assert track_fill_ids(visible, 6, sources, window=1, min_views=3) == ()
+    assert track_fill_ids(visible, 6, sources, window=1, min_views=3, any_frame=True) == (2,)
+    # Still a mask on both sides: with frame 7 gone too, nothing after within the window.
+    visible[7] = (1,)
+    assert track_fill_ids(visible, 6, sources, window=1, min_views=3, any_frame=True) == ()
+    # And still min_views counted over the sources.
+    visible[7] = (1, 2)
+    assert track_fill_ids(visible, 6, sources, window=1, min_views=5, any_frame=True) == ()
+
+
 def test_a_key_id_without_a_target_mask_is_filled_not_dropped(caplog):
     """The targets test's scenario (car 8 missing in frame 14 only): with the fill car 8 is an
     instance of the lone target 14, listed as track-filled, not dropped, and logged."""

@@ -394,6 +394,11 @@ class RobustConfig:
     (``track_filled_ids``). 0 = off (released code: only ids with a target-frame mask)."""
     track_fill_min_views: int = 4
     """...the fewest source views with the id's mask."""
+    track_fill_any_frame: bool = False
+    """...and the masks within the window before and after the target may be in any frame of
+    the sequence, not only in source frames (the sources of a long co-visibility window are
+    spread several frames apart, so a car merged into a neighbour around the target often has
+    no source mask within the window although its track has masks right next to it)."""
     few_view_min_sources: int = 0
     """Extra source views for cars the target's evenly spread sources barely see (a near car
     seen only in the few frames around the target): an instance of the target with a mask

@@ -197,6 +197,7 @@ def plan_targets(
                                     max_mask_gap=config.robust.max_mask_gap,
                                     track_fill_window=config.robust.track_fill_window,
                                     track_fill_min_views=config.robust.track_fill_min_views,
+                                    track_fill_any_frame=config.robust.track_fill_any_frame,
                                     few_view_min_sources=config.robust.few_view_min_sources,
                                     few_view_max_extra=config.robust.few_view_max_extra)
     mine = select_targets(targets, shard, max_targets, spread)

@@ -293,29 +293,41 @@ def track_fill_ids(
     source_frames: tuple[int, ...],
     window: int,
     min_views: int,
+    any_frame: bool = False,
 ) -> tuple[int, ...]:
     """Ids without a mask in the target frame that the target's sources bracket: a mask in a
     source frame at most ``window`` frames (positions in ``visible``'s order) before the target
-    and one at most ``window`` after it, in at least ``min_views`` source frames in all.
+    and one at most ``window`` after it, in at least ``min_views`` source frames in all. With
+    ``any_frame`` the bracketing masks may be in any frame of ``visible`` (sources spread far
+    apart leave the target's neighbours out); the count is still over the sources.
 
     >>> visible = {0: (1, 2), 1: (1, 2), 2: (1,), 3: (1, 2), 4: (1,), 5: (1, 3)}
     >>> track_fill_ids(visible, 2, (0, 1, 3, 4, 5), window=1, min_views=2)
     (2,)
     >>> track_fill_ids(visible, 4, (0, 1, 2, 3, 5), window=1, min_views=2)
     ()
+    >>> track_fill_ids(visible, 2, (0, 4, 5), window=1, min_views=1), track_fill_ids(
+    ...     visible, 2, (0, 4, 5), window=1, min_views=1, any_frame=True)
+    ((), (2,))
     """
     if window <= 0:
         return ()
     position = {frame: index for index, frame in enumerate(visible)}
     centre = position[target_frame]
-    seen: dict[int, list[int]] = {}
+    counted: dict[int, int] = {}
     for frame in source_frames:
         for instance_id in visible[frame]:
-            seen.setdefault(instance_id, []).append(position[frame] - centre)
+            counted[instance_id] = counted.get(instance_id, 0) + 1
+    bracketing = visible if any_frame else source_frames
+    offsets: dict[int, list[int]] = {}
+    for frame in bracketing:
+        if 0 < abs(position[frame] - centre) <= window:
+            for instance_id in visible[frame]:
+                offsets.setdefault(instance_id, []).append(position[frame] - centre)
     return tuple(sorted(
-        instance_id for instance_id, offsets in seen.items()
-        if instance_id not in visible[target_frame] and len(offsets) >= min_views
-        and any(-window <= o < 0 for o in offsets) and any(0 < o <= window for o in offsets)
+        instance_id for instance_id, count in counted.items()
+        if instance_id not in visible[target_frame] and count >= min_views
+        and any(o < 0 for o in offsets.get(instance_id, ())) and any(o > 0 for o in offsets.get(instance_id, ()))
     ))
 
 
@@ -368,6 +380,7 @@ def find_targets(
     max_mask_gap: int = 0,
     track_fill_window: int = 0,
     track_fill_min_views: int = 4,
+    track_fill_any_frame: bool = False,
     few_view_min_sources: int = 0,
     few_view_max_extra: int = 4,
 ) -> tuple[list[Target], list[SkippedTarget]]:
@@ -384,7 +397,8 @@ def find_targets(
         track_fill_window, track_fill_min_views: ids without a mask in a target frame that its
             sources bracket within that many frames, in that many sources, become instances of
             the target (:func:`track_fill_ids`), each logged at WARNING; 0 (the released code)
-            adds none. The groups and sources do not change.
+            adds none. The groups and sources do not change. ``track_fill_any_frame``: the
+            bracketing masks may be in any frame (:func:`track_fill_ids`' ``any_frame``).
         few_view_min_sources, few_view_max_extra: instances of the target with a mask in fewer
             than that many sources get extra source frames of the co-visibility window
             (:func:`few_view_sources`, at most ``few_view_max_extra`` per target), logged at
@@ -423,7 +437,7 @@ def find_targets(
         short = {i for frame in group for i in original[frame]} & set(dropped)
         sources = tuple(spread_evenly(window, config.num_sources))
         filled = track_fill_ids(visible, target_frame, sources, track_fill_window,
-                                track_fill_min_views)
+                                track_fill_min_views, track_fill_any_frame)
         if set(missing) - set(filled):
             log.warning(
                 "%s: group of frames %d..%d: no frame has a mask of every key id; target %d "
@@ -433,7 +447,7 @@ def find_targets(
         if filled:
             log.warning(
                 "%s: target %d: instance(s) %s have no mask in the target frame but masks in "
-                "source frames within %d frames before and after it: labeled, the target view "
+                "frames within %d frames before and after it: labeled, the target view "
                 "unknown for them (track_fill_window=%d)", sequence_name, target_frame,
                 ", ".join(map(str, filled)), track_fill_window, track_fill_window,
             )
