@@ -166,10 +166,6 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         merge_overlap=0.5),
-    "new-static+ids+cut+fill+yaw+merge+slh": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        merge_overlap=0.5, merge_silhouette=True),
     "new-static+ids+cut+fill+yaw+merge+any": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,

@@ -8,11 +8,7 @@ import dataclasses
 import torch
 
 from vsrd.autolabel.config import RobustConfig
-from vsrd.autolabel.robust import (
-    absorbed_ray_known,
-    merged_mask_targets,
-    robust_projection_loss,
-)
+from vsrd.autolabel.robust import merged_mask_targets, robust_projection_loss
 
 MERGE = RobustConfig(view_weighting="cauchy", merge_overlap=0.5)
 
@@ -82,15 +78,3 @@ def test_a_cut_edge_that_is_also_swollen_is_free_both_ways():
     assert float(targets[0, 0, 2]) == 250.0
 
 
-
-def test_the_absorbing_cars_silhouette_is_unknown_only_inside_the_absorbed_box():
-    projected, masks, has_mask = merged_view()
-    pixels = torch.tensor([[120.0, 80.0], [220.0, 80.0], [150.0, 130.0]])
-    known = absorbed_ray_known(projected, masks, has_mask, torch.zeros(3, dtype=torch.long),
-                               pixels, MERGE)
-    # Car 0's ray at x=220 lies on car 1's box: unknown for car 0; the others are known.
-    assert known.tolist() == [[True, True], [False, True], [True, True]]
-    off = dataclasses.replace(MERGE, merge_overlap=0.9)  # car 1 not absorbed (share 3/7)
-    far = merged_view(far=[170.0, 55.0, 330.0, 110.0])[0]
-    assert absorbed_ray_known(far, masks, has_mask, torch.zeros(3, dtype=torch.long), pixels,
-                              off).all()

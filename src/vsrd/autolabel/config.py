@@ -350,10 +350,6 @@ class RobustConfig:
     lies within this many pixels plus ``merge_edge_fraction`` of ``j``'s projected side of it."""
     merge_edge_fraction: float = 0.15
     """...see ``merge_edge_px``."""
-    merge_silhouette: bool = False
-    """With ``merge_overlap``: the absorbing instance's silhouette target is unknown (weight 0)
-    at the rays inside an absorbed instance's projected box in that view
-    (:func:`vsrd.autolabel.robust.absorbed_ray_known`): its mask there may be the other car's."""
     missing_mask_unknown: bool = False
     """An instance without a mask in a view is unknown there for the silhouette loss (weight 0),
     unless :func:`silhouette_known` says it would have been seen."""

@@ -53,7 +53,6 @@ from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
-    absorbed_ray_known,
     bounded_mask_boxes,
     clearance_projected_boxes,
     interpolated_mask_boxes,
@@ -253,12 +252,6 @@ def silhouette_targets(
         huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
         unknown=None if views.unknown is None else views.unknown[:, instance_of_box],
     )
-    robust = config.robust
-    if robust.merge_overlap > 0 and robust.merge_silhouette:
-        known = absorbed_ray_known(projected, views.mask_boxes[:, instance_of_box],
-                                   views.mask_visible[:, instance_of_box], batch.views,
-                                   batch.pixels, robust)
-        weights = known.to(projected.dtype) if weights is None else weights * known
     return batch.targets[:, instance_of_box], weights
 
 

@@ -265,28 +265,6 @@ def absorbed_instances(
         return best > config.merge_overlap, absorber
 
 
-def absorbed_ray_known(
-    projected: Float[Tensor, "V N 4"],
-    mask_boxes: Float[Tensor, "V N 4"],
-    has_mask: Bool[Tensor, "V N"],
-    ray_views: Int[Tensor, " R"],
-    pixels: Float[Tensor, "R 2"],
-    config: RobustConfig,
-) -> Bool[Tensor, "R N"]:
-    """False where a ray's pixel lies inside the projected box of an instance absorbed in its
-    view (:func:`absorbed_instances`), for the absorbing instance: its mask there may be the
-    absorbed car's pixels, so its silhouette target there is unknown. True elsewhere."""
-    with torch.no_grad():
-        absorbed, absorber = absorbed_instances(projected, mask_boxes, has_mask, config)
-        p = projected.detach()[ray_views]  # (R, N, 4)
-        u, v = pixels[:, 0:1], pixels[:, 1:2]
-        inside = (u >= p[..., 0]) & (u <= p[..., 2]) & (v >= p[..., 1]) & (v <= p[..., 3])
-        inside = inside & absorbed[ray_views]  # (R, j)
-        hidden = torch.zeros_like(inside)
-        hidden.scatter_reduce_(1, absorber[ray_views], inside, reduce="amax")  # (R, i)
-        return ~hidden
-
-
 def merged_mask_targets(
     projected: Float[Tensor, "V N 4"],
     mask_boxes: Float[Tensor, "V N 4"],
