@@ -297,6 +297,14 @@ class RobustConfig:
     """Cauchy / Geman-McClure: a view whose residual exceeds this x the robust scale gets weight
     0 (a merged or bad mask box that disagrees with the box the other views fit is dropped,
     not only down-weighted; :func:`vsrd.autolabel.robust.robust_view_weights`). 0 = off."""
+    mask_piece_fraction: float = 0.0
+    """A car mask split into pieces by a thin occluder in front of it (a pole or a tree trunk of
+    the street: two pieces with a gap of a few pixels) keeps, in the views the boxes are fitted
+    to and scored on, every piece whose area is at least this fraction of the largest
+    piece's (:func:`vsrd.autolabel.targets.refine_mask`); the mask box then spans the whole
+    car instead of its largest piece, which put the box short, nearer and off sideways. The
+    target planning (:func:`vsrd.autolabel.run.plan_targets`) reads the masks as before. 0 = off
+    (released code: the largest piece only)."""
     edge_weights: bool = False
     """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
     edge's weight comes from that edge's residual against the instance's median residual of the

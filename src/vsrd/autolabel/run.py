@@ -95,9 +95,11 @@ def optimise_and_score(
     """The route of one target: views (masks refined once per frame) -> the loop -> one
     projection into the group -> confidence and labels -> record. Writes nothing. With
     ``config.robust.relink_max_gap`` the masks are read with id switches relinked
-    (:func:`~vsrd.autolabel.tracks.relink_sequence`), as :func:`plan_targets` plans them."""
+    (:func:`~vsrd.autolabel.tracks.relink_sequence`), as :func:`plan_targets` plans them. With
+    ``config.robust.mask_piece_fraction`` the views' (optimisation and scoring) masks keep the
+    pieces of a car split by a thin occluder; the plan reads the masks as before."""
     sequence = relinked(sequence, config)
-    masks = RefinedMasks(sequence, config.targets.class_name)
+    masks = RefinedMasks(sequence, config.targets.class_name, config.robust.mask_piece_fraction)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
                        fill_under_body=config.robust.fill_under_body,

@@ -84,11 +84,16 @@ class SkippedTarget:
     reason: str
 
 
-def refine_mask(mask: np.ndarray) -> np.ndarray:
+def refine_mask(mask: np.ndarray, min_piece_fraction: float = 0.0) -> np.ndarray:
     """The largest external contour of a binary mask, filled (holes closed, specks dropped).
 
     Args:
         mask: (H, W) bool.
+        min_piece_fraction: > 0: every external contour whose area (``cv2.contourArea``,
+            pixels) is at least this fraction of the largest one's is kept too, each filled: a
+            car split into pieces by a thin occluder (a pole, a tree trunk in front of it) keeps
+            all its pieces, so its mask box spans the whole car (``RobustConfig.mask_piece_fraction``).
+            0: the largest contour only (released code).
 
     Returns:
         (H, W) bool; all False for an empty mask.
@@ -97,7 +102,11 @@ def refine_mask(mask: np.ndarray) -> np.ndarray:
     refined = np.zeros(mask.shape, dtype=np.uint8)
     if contours:
         largest = max(contours, key=cv2.contourArea)
-        cv2.drawContours(refined, [largest], -1, color=1, thickness=cv2.FILLED)
+        kept = [largest]
+        if min_piece_fraction > 0:
+            floor = min_piece_fraction * cv2.contourArea(largest)
+            kept = [c for c in contours if c is largest or cv2.contourArea(c) >= floor]
+        cv2.drawContours(refined, kept, -1, color=1, thickness=cv2.FILLED)
     return refined.astype(bool)
 
 
@@ -123,11 +132,14 @@ def is_large_enough(instance: Instance, config: TargetConfig) -> bool:
     return passes_limits(instance, config.min_mask_area, config.min_box_side)
 
 
-def refined_instances(sequence: Sequence, frame: int, class_name: str) -> dict[int, Instance]:
-    """Every non-empty refined instance of ``class_name`` in one frame (no size limits)."""
+def refined_instances(
+    sequence: Sequence, frame: int, class_name: str, min_piece_fraction: float = 0.0
+) -> dict[int, Instance]:
+    """Every non-empty refined instance of ``class_name`` in one frame (no size limits);
+    ``min_piece_fraction`` as :func:`refine_mask`'s."""
     result = {}
     for instance_id, instance in sequence.instances(frame, class_name).items():
-        mask = refine_mask(instance.mask)
+        mask = refine_mask(instance.mask, min_piece_fraction)
         box = tight_box(mask)
         if box is not None:
             result[instance_id] = Instance(instance_id, instance.class_name, mask, box)

@@ -84,16 +84,20 @@ class TargetViews:
 
 class RefinedMasks:
     """Refined instances (:func:`~vsrd.autolabel.targets.refined_instances`) per frame,
-    computed on first use and kept: one per target labeling, so each frame is refined once."""
+    computed on first use and kept: one per target labeling, so each frame is refined once.
+    ``min_piece_fraction``: keep the pieces of a mask split by a thin occluder
+    (:func:`~vsrd.autolabel.targets.refine_mask`; ``RobustConfig.mask_piece_fraction``)."""
 
-    def __init__(self, sequence: Sequence, class_name: str) -> None:
+    def __init__(self, sequence: Sequence, class_name: str, min_piece_fraction: float = 0.0) -> None:
         self.sequence = sequence
         self.class_name = class_name
+        self.min_piece_fraction = min_piece_fraction
         self._frames: dict[int, dict[int, Instance]] = {}
 
     def __call__(self, frame: int) -> dict[int, Instance]:
         if frame not in self._frames:
-            self._frames[frame] = refined_instances(self.sequence, frame, self.class_name)
+            self._frames[frame] = refined_instances(self.sequence, frame, self.class_name,
+                                                    self.min_piece_fraction)
         return self._frames[frame]
 
 
