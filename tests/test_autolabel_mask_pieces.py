@@ -72,19 +72,25 @@ def test_a_car_behind_a_pole_keeps_its_whole_mask_box(pole_scene):
     assert bool((widths[0.2] > 1.8 * widths[0.0]).all()), "off: about half the car's width"
 
 
-def _length_error(sequence, config, target, fraction):
-    config = dataclasses.replace(config, robust=RobustConfig(mask_piece_fraction=fraction))
+def _fit(sequence, config, target, fraction):
+    """BEV IoU with the true car 3 and length error (m) of its box, fast preset's start and
+    losses (the aligned frame is the target camera here: the scene's cameras have no pitch)."""
+    fast = fast_preset()
+    config = dataclasses.replace(config, fast=fast.fast, losses=fast.losses,
+                                 robust=RobustConfig(mask_piece_fraction=fraction))
     boxes = optimise_and_score(sequence, target, config).boxes
     n = boxes.instance_ids.index(CAR)
-    truth = box_scene.car_in_camera(next(c for c in box_scene.CARS if c[0] == 3),
-                                    target.target_frame)
-    return abs(float(boxes.size[n][0]) - float(truth[1][0]))
+    centre, size, yaw = box_scene.car_in_camera(box_scene.CARS[0], target.target_frame)
+    iou = box_scene.bev_iou(boxes.centre[n], boxes.size[n], boxes.yaw[n], centre, size, yaw)
+    return iou, abs(float(boxes.size[n][0]) - float(size[0]))
 
 
 def test_a_car_behind_a_pole_is_fitted_at_its_length_with_its_pieces_kept(pole_scene):
     sequence, config, target = pole_scene
-    off, on = (_length_error(sequence, config, target, f) for f in (0.0, 0.2))
-    assert on < 0.5 and on + 0.5 < off, (off, on)
+    (iou_off, length_off), (iou_on, length_on) = (_fit(sequence, config, target, f)
+                                                  for f in (0.0, 0.2))
+    assert iou_on > 0.5 and length_on < 0.3, (iou_on, length_on)
+    assert iou_off < 0.3 and length_off > 0.4, "off: fitted to the larger piece (short, off)"
 
 
 def test_mask_pieces_are_off_in_every_preset():
