@@ -244,7 +244,7 @@ def test_each_frame_is_refined_once_per_target(sequence, monkeypatch, tmp_path):
     calls: list[int] = []
     refine = targets_module.refined_instances
     monkeypatch.setattr(targets_module, "refined_instances",
-                        lambda seq, frame, name: calls.append(frame) or refine(seq, frame, name))
+                        lambda seq, frame, *rest: calls.append(frame) or refine(seq, frame, *rest))
     import vsrd.autolabel.views as views_module
     monkeypatch.setattr(views_module, "refined_instances", targets_module.refined_instances)
     label_target(sequence, target, tmp_path, config)
