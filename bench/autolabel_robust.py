@@ -166,6 +166,10 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2),
+    "new-static+ids+cut+fill+yaw+pieces0.1": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.1),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -192,7 +196,7 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
 ``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round, then put in ``robust``);
 ``+fill+yaw+pieces`` = ``+fill+yaw`` with the pieces of a mask split by a thin occluder kept
-(``mask_piece_fraction`` 0.2; 2026-12-21 round, helper robust8);
+(``mask_piece_fraction`` 0.2; ``+pieces0.1``: 0.1; 2026-12-21 round, helper robust8);
 ``new-noyaw`` = ``robust`` without those yaw hypotheses (motion on); ``new-nofill`` =
 ``robust`` without the track fill (motion on; nor the near yaw hypotheses: the night round's
 ``robust`` before the fill); ``+pose`` /
