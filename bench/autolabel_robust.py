@@ -111,6 +111,8 @@ CONFIGS = {
     "new": robust_preset,
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
+    "new+pieces": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, mask_piece_fraction=0.2)),
     "new-noyaw": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, near_yaw_hypotheses=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
@@ -196,7 +198,8 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 ``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
 ``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round, then put in ``robust``);
 ``+fill+yaw+pieces`` = ``+fill+yaw`` with the pieces of a mask split by a thin occluder kept
-(``mask_piece_fraction`` 0.2; ``+pieces0.1``: 0.1; 2026-12-21 round, helper robust8);
+(``mask_piece_fraction`` 0.2; ``+pieces0.1``: 0.1; ``new+pieces``: ``robust`` with 0.2, motion
+on; 2026-12-21 round, helper robust8);
 ``new-noyaw`` = ``robust`` without those yaw hypotheses (motion on); ``new-nofill`` =
 ``robust`` without the track fill (motion on; nor the near yaw hypotheses: the night round's
 ``robust`` before the fill); ``+pose`` /
