@@ -92,7 +92,8 @@ def refine_mask(mask: np.ndarray, min_piece_fraction: float = 0.0) -> np.ndarray
         min_piece_fraction: > 0: every external contour whose area (``cv2.contourArea``,
             pixels) is at least this fraction of the largest one's is kept too, each filled: a
             car split into pieces by a thin occluder (a pole, a tree trunk in front of it) keeps
-            all its pieces, so its mask box spans the whole car (``RobustConfig.mask_piece_fraction``).
+            all its pieces, so its mask box spans the whole car
+            (``RobustConfig.mask_piece_fraction``).
             0: the largest contour only (released code).
 
     Returns:

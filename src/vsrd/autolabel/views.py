@@ -88,7 +88,9 @@ class RefinedMasks:
     ``min_piece_fraction``: keep the pieces of a mask split by a thin occluder
     (:func:`~vsrd.autolabel.targets.refine_mask`; ``RobustConfig.mask_piece_fraction``)."""
 
-    def __init__(self, sequence: Sequence, class_name: str, min_piece_fraction: float = 0.0) -> None:
+    def __init__(
+        self, sequence: Sequence, class_name: str, min_piece_fraction: float = 0.0
+    ) -> None:
         self.sequence = sequence
         self.class_name = class_name
         self.min_piece_fraction = min_piece_fraction
