@@ -111,6 +111,8 @@ CONFIGS = {
     "new": robust_preset,
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
+    "new+pieces": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, mask_piece_fraction=0.2)),
     "new-noyaw": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, near_yaw_hypotheses=0)),
     "+weights": fast_with(view_weighting="cauchy", silhouette_view_weights=True),
@@ -174,6 +176,22 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         merge_overlap=0.5, track_fill_any_frame=True, robust_start=True),
+    "new-static+ids+cut+fill+yaw+pieces": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.2),
+    "new-static+ids+cut+fill+yaw+pieces0.1": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.1),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+start": lambda: static_robust_with(
+        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True, robust_start=True),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -199,6 +217,9 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 (``few_view_min_sources`` 8, ``few_view_max_extra`` 4; 2026-12-18 night round 2, not kept);
 ``+fill+yaw`` = ``+fill`` with yaw hypotheses for near cars (``near_yaw_hypotheses`` 4,
 ``near_yaw_depth`` 10 m, ``near_yaw_margin`` 0.1; same round, then put in ``robust``);
+``+fill+yaw+pieces`` = ``+fill+yaw`` with the pieces of a mask split by a thin occluder kept
+(``mask_piece_fraction`` 0.2; ``+pieces0.1``: 0.1; ``new+pieces``: ``robust`` with 0.2, motion
+on; 2026-12-21 round, helper robust8);
 ``new-noyaw`` = ``robust`` without those yaw hypotheses (motion on); ``new-nofill`` =
 ``robust`` without the track fill (motion on; nor the near yaw hypotheses: the night round's
 ``robust`` before the fill); ``+pose`` /
