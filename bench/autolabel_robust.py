@@ -172,10 +172,6 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         merge_overlap=0.5, track_fill_any_frame=True),
-    "new-static+ids+cut+fill+yaw+merge+any+start": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        merge_overlap=0.5, track_fill_any_frame=True, robust_start=True),
     "new-static+ids+cut+fill+yaw+pieces": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
@@ -188,10 +184,6 @@ CONFIGS = {
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+start": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True, robust_start=True),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),

@@ -41,7 +41,7 @@ from vsrd.autolabel.motion import (
     ray_box_poses,
 )
 from vsrd.autolabel.motion_decision import motion_start
-from vsrd.autolabel.robust import clearance_projected_boxes, robust_start_loss
+from vsrd.autolabel.robust import clearance_projected_boxes
 from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
@@ -136,18 +136,7 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
         config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
         diou_weight=config.losses.diou_weight,
         project=functools.partial(clearance_projected_boxes, config=robust),
-        loss=start_loss(views, config),
     )
-
-
-def start_loss(views: TargetViews, config: AutolabelConfig):
-    """The per-box loss of the start's projection-only search: with
-    ``config.robust.robust_start`` the loop's robust comparison
-    (:func:`~vsrd.autolabel.robust.robust_start_loss`), else None (the plain projection loss)."""
-    if not config.robust.robust_start:
-        return None
-    return robust_start_loss(views.mask_edge_cuts, config.robust, config.losses.huber_weight,
-                             config.losses.diou_weight)
 
 
 INITIALISERS: dict[str, Callable[[TargetViews, AutolabelConfig], BoxStart]] = {

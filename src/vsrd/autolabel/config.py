@@ -414,13 +414,6 @@ class RobustConfig:
     evenly)."""
     few_view_max_extra: int = 4
     """...the most extra source frames per target."""
-    robust_start: bool = False
-    """The mask start's projection-only search (``InitialisationConfig`` search steps, and the
-    near cars' yaw hypotheses) compares with the masks as the loop does: cut edges as bounds
-    (``cut_edge_px``) and the robust view weights (``view_weighting``)
-    (:func:`vsrd.autolabel.robust.robust_start_loss`), so a car seen only in part behind a
-    nearer one in some views, or with a bad mask in a few, does not start metres away. False:
-    the plain projection loss of every mask box (the 2026-12-18 rounds)."""
     near_yaw_hypotheses: int = 0
     """Yaw hypotheses for near cars: the mask start's boxes nearer than ``near_yaw_depth`` are
     refitted from their yaw plus ``k pi / near_yaw_hypotheses`` (projection loss only) and take

@@ -166,15 +166,9 @@ def fit_yaw_hypotheses(
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
-    loss: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "K N 3"], Float[Tensor, "K N 3"], Float[Tensor, "K N"], Float[Tensor, "K N"]]:
     """Every hypothesis of :func:`refine_by_projection` (``K = yaw_hypotheses`` yaws per box,
     ``yaw + k pi / K``), each fitted to the multi-view projection loss alone.
-
-    ``loss`` maps ``(projected (V, M, 4), mask_boxes (V, M, 4), visible (V, M))`` of the ``M``
-    stacked boxes to their per-box loss ``(M,)``; default
-    :func:`~vsrd.autolabel.losses.projection_loss_per_instance` with ``huber_weight`` /
-    ``diou_weight`` (e.g. :func:`vsrd.autolabel.robust.robust_start_loss`).
 
     Returns:
         ``(centre, size, yaw, loss)`` of all ``K`` hypotheses per box (hypothesis-major),
@@ -196,18 +190,16 @@ def fit_yaw_hypotheses(
         projected, _ = project(
             box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
         )
-        if loss is not None:
-            return loss(projected, targets, visible)
         return projection_loss_per_instance(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
         )
 
     minimise(per_box_loss, optimizer, config.search_steps)
     with torch.no_grad():
-        final = per_box_loss().reshape(hypotheses, num_boxes)
+        loss = per_box_loss().reshape(hypotheses, num_boxes)
         box_centre, box_size, box_yaw = boxes.decode()
         return (box_centre.reshape(hypotheses, num_boxes, 3), box_size.reshape(hypotheses, num_boxes, 3),
-                box_yaw.reshape(hypotheses, num_boxes), final)
+                box_yaw.reshape(hypotheses, num_boxes), loss)
 
 
 def refine_by_projection(
@@ -227,10 +219,8 @@ def refine_by_projection(
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
-    loss: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]:
-    """Per box, fit ``yaw_hypotheses`` yaws to the multi-view projection loss (``loss``: see
-    :func:`fit_yaw_hypotheses`); keep the best.
+    """Per box, fit ``yaw_hypotheses`` yaws to the multi-view projection loss; keep the best.
 
     Every hypothesis of every box is one box of a single :class:`BoxParameters` (``N * K``
     boxes), so the search is one small batched Adam run; box ``n`` is compared with mask column
@@ -246,11 +236,11 @@ def refine_by_projection(
     num_boxes = centre.shape[0]
     if num_boxes == 0:
         return centre, size, yaw
-    all_centre, all_size, all_yaw, final = fit_yaw_hypotheses(
+    all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
         centre, size, yaw, mask_boxes, mask_visible, aligned_to_view, intrinsics, image_size,
         location_range, half_size_range, config=config, near=near, huber_weight=huber_weight,
-        diou_weight=diou_weight, project=project, loss=loss,
+        diou_weight=diou_weight, project=project,
     )
-    best = final.min(dim=0).indices  # the first of equal losses
+    best = loss.min(dim=0).indices  # the first of equal losses
     column = torch.arange(num_boxes, device=best.device)
     return all_centre[best, column], all_size[best, column], all_yaw[best, column]

@@ -43,7 +43,6 @@ from vsrd.autolabel.components import (
     fast_settings,
     project_view_boxes,
     ray_poses,
-    start_loss,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
@@ -578,7 +577,6 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
         config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
         diou_weight=config.losses.diou_weight,
         project=functools.partial(clearance_projected_boxes, config=robust),
-        loss=start_loss(views, config),
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()

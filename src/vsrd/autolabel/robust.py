@@ -25,8 +25,6 @@ Frames: boxes in the target's gravity-aligned frame; pixels; metres.
 
 from __future__ import annotations
 
-from collections.abc import Callable
-
 import cv2
 import numpy as np
 import torch
@@ -117,49 +115,16 @@ def robust_projection_loss(
         >>> float(robust_projection_loss(box, box, torch.tensor([[True]]), RobustConfig()))
         0.0
     """
-    per_instance = robust_projection_per_instance(projected, mask_boxes, visible, config,
-                                                  huber_weight, diou_weight)
-    # Each instance keeps its share of the total (its visible views), whatever its weights.
-    views = visible.to(per_instance.dtype).sum(dim=0)
-    return (per_instance * views).sum() / views.sum().clamp(min=1.0)
-
-
-def robust_projection_per_instance(
-    projected: Float[Tensor, "V N 4"],
-    mask_boxes: Float[Tensor, "V N 4"],
-    visible: Bool[Tensor, "V N"],
-    config: RobustConfig,
-    huber_weight: float = 1.0,
-    diou_weight: float = 0.1,
-) -> Float[Tensor, " N"]:
-    """Each instance's robust projection loss ``sum_v w r / sum_v w`` (:func:`robust_view_weights`;
-    per edge with ``edge_weights``); 0 for an instance visible nowhere."""
     residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
     weights = robust_view_weights(residual, visible, config)
+    # Each instance keeps its share of the total (its visible views), whatever its weights.
     if config.edge_weights:
-        return edge_weighted_projection(projected, mask_boxes, visible, weights, config,
-                                        huber_weight, diou_weight)
-    return (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
-
-
-def robust_start_loss(
-    cuts: Bool[Tensor, "V N 4"] | None, config: RobustConfig, huber_weight: float = 1.0,
-    diou_weight: float = 0.1,
-) -> Callable[[Tensor, Tensor, Tensor], Tensor]:
-    """The per-box loss of the start's projection-only search with ``RobustConfig.robust_start``:
-    the loop's projection loss of each box alone, cut edges as bounds (:func:`bounded_mask_boxes`,
-    re-decided each step) and the robust view weights. The search stacks ``K`` hypotheses of the
-    ``N`` boxes hypothesis-major; ``cuts`` (of the ``N`` instances, or None) repeat with them.
-
-    Returns:
-        ``loss(projected (V, K, 4), mask_boxes (V, K, 4), visible (V, K)) -> (K,)``.
-    """
-    def loss(projected: Tensor, mask_boxes: Tensor, visible: Tensor) -> Tensor:
-        stacked = None if cuts is None else cuts.repeat(1, projected.shape[1] // cuts.shape[1], 1)
-        targets = bounded_mask_boxes(projected, mask_boxes, stacked)
-        return robust_projection_per_instance(projected, targets, visible, config, huber_weight,
-                                              diou_weight)
-    return loss
+        per_instance = edge_weighted_projection(projected, mask_boxes, visible, weights, config,
+                                                huber_weight, diou_weight)
+    else:
+        per_instance = (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
+    views = visible.to(residual.dtype).sum(dim=0)
+    return (per_instance * views).sum() / views.sum().clamp(min=1.0)
 
 
 def edge_weighted_projection(
