@@ -34,7 +34,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset, robust_preset
+from vsrd.autolabel.config import (
+    AutolabelConfig,
+    FastConfig,
+    InitialisationConfig,
+    LossConfig,
+    RobustConfig,
+    fast_preset,
+    robust_preset,
+)
 from vsrd.autolabel.run import (
     label_path,
     label_target,
@@ -106,6 +114,18 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
 
+FILL_YAW = dict(relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+                track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0,
+                near_yaw_margin=0.1)
+"""The :class:`RobustConfig` pieces of ``new-static+ids+cut+fill+yaw`` (= ``robust``, motion off)."""
+
+
+def fill_yaw_with(**parts) -> AutolabelConfig:
+    """``new-static+ids+cut+fill+yaw`` with some :class:`AutolabelConfig` fields replaced
+    (``losses``, ``fast``, ...: the length-bias ablations of robust9's round)."""
+    return dataclasses.replace(static_robust_with(**FILL_YAW), **parts)
+
+
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
@@ -159,9 +179,18 @@ CONFIGS = {
     "new-static+ids+cut+fill+few": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, few_view_min_sources=8, few_view_max_extra=4),
-    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1),
+    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(**FILL_YAW),
+    # Robust9's length-bias ablations (+fill+yaw with one piece changed):
+    "new-static+ids+cut+fill+yaw+nosil": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, use_silhouette=False)),
+    "new-static+ids+cut+fill+yaw+sil0.3": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, silhouette_weight=0.3)),
+    "new-static+ids+cut+fill+yaw+nofillbody": lambda: static_robust_with(
+        **FILL_YAW, fill_under_body=False),
+    "new-static+ids+cut+fill+yaw+clear0": lambda: static_robust_with(
+        **FILL_YAW, ground_clearance=0.0),
+    "new-static+ids+cut+fill+yaw+start4.6": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(car_size=(4.6, 1.6, 1.8)))),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
