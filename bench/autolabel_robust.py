@@ -191,6 +191,13 @@ CONFIGS = {
         **FILL_YAW, ground_clearance=0.0),
     "new-static+ids+cut+fill+yaw+start4.6": lambda: fill_yaw_with(
         fast=FastConfig(initialisation=InitialisationConfig(car_size=(4.6, 1.6, 1.8)))),
+    "new-static+ids+cut+fill+yaw+steps500": lambda: fill_yaw_with(fast=FastConfig(min_steps=500)),
+    "new-static+ids+cut+fill+yaw+start4.6+steps500": lambda: fill_yaw_with(fast=FastConfig(
+        min_steps=500, initialisation=InitialisationConfig(car_size=(4.6, 1.6, 1.8)))),
+    "new-static+ids+cut+fill+yaw+nosearch": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=0))),
+    "new-static+ids+cut+fill+yaw+search300": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
