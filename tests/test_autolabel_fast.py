@@ -276,6 +276,35 @@ def test_projection_search_recovers_a_turned_car_from_several_views():
     assert np.all(np.isfinite(size.numpy()))
 
 
+def test_the_projection_search_needs_its_steps_to_set_the_length_of_cars_seen_end_on():
+    """Cars along the road, seen from behind, longer than the 4 m prior: the length is a slow
+    direction of the projection-only search (it moves with the depth: a short box sits nearer),
+    so 60 steps (``fast``) leave the boxes near the prior's length and 300 bring each nearer
+    (bench/autolabel_robust.md, robust9's round: on the bench's exact data the start's median
+    length error is -0.38 m after 60 steps, -0.00 m after 300)."""
+    base = InitialisationConfig(car_size=(4.0, 1.6, 1.8))
+    ground_y = base.camera_height - 0.75
+    centres = [[-3.0, ground_y, 12.0], [3.5, ground_y, 18.0], [-2.5, ground_y, 26.0]]
+    lengths = torch.tensor([4.8, 4.5, 4.7], dtype=torch.float64)
+    sizes = [[float(length), 1.5, 1.8] for length in lengths]
+    yaws = [-math.pi / 2 + 0.05, -math.pi / 2, -math.pi / 2 - 0.05]
+    aligned_to_view = _views(8)
+    masks, valid = _mask_boxes(centres, sizes, yaws, aligned_to_view)
+    start = boxes_from_mask_boxes(masks[0], K, _aligned_to_camera(), IMAGE_SIZE, base)
+
+    def length_error(steps: int) -> torch.Tensor:
+        config = InitialisationConfig(car_size=(4.0, 1.6, 1.8), search_steps=steps)
+        _, size, _ = refine_by_projection(
+            *start, masks, valid, aligned_to_view, K, IMAGE_SIZE, LOCATION_RANGE,
+            ((1.5, 2.5), (0.75, 1.0), (0.75, 1.0)), config=config)
+        return size[:, 0] - lengths
+
+    short, long = length_error(60), length_error(300)
+    assert (short < -0.3).sum() >= 2  # two of the three still near the prior
+    assert (long < 0).all() and (long > short).all()  # every box longer, none beyond the truth
+    assert long.abs().mean() < short.abs().mean() - 0.15
+
+
 def test_reachable_only_render_is_close_to_the_dense_soft_union():
     """Dropping the boxes a ray cannot reach from its soft union changes the labels little,
     less so as the temperature falls; gradients still reach every box a ray meets."""
