@@ -198,6 +198,11 @@ CONFIGS = {
         fast=FastConfig(initialisation=InitialisationConfig(search_steps=0))),
     "new-static+ids+cut+fill+yaw+search300": lambda: fill_yaw_with(
         fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
+    "new-static+ids+cut+fill+yaw+prior": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, size_prior_weight=1.0)),
+    "new-static+ids+cut+fill+yaw+prior+search300": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, size_prior_weight=1.0),
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),

@@ -34,6 +34,7 @@ from torch import Tensor
 from vsrd.autolabel.chunk_threads import chunk_workers
 from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.losses import size_prior_penalty
 from vsrd.autolabel.motion import (
     MotionParameters,
     boxes_of_scene,
@@ -117,9 +118,20 @@ def shared_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     )
 
 
+def size_penalty_of(config: AutolabelConfig) -> Callable[[Tensor], Tensor] | None:
+    """The weighted per-box size prior of ``config.losses`` (sizes ``(N, 3)`` m -> ``(N,)``;
+    :func:`vsrd.autolabel.losses.size_prior_penalty`), or None where its weight is 0."""
+    losses = config.losses
+    if losses.size_prior_weight <= 0:
+        return None
+    return lambda size: losses.size_prior_weight * size_prior_penalty(
+        size, losses.size_prior, losses.size_prior_sigma)
+
+
 def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     """One box per target instance (column order of ``views``) from its target-view mask box:
-    the single-view estimate, then the projection-only refinement (fast)."""
+    the single-view estimate, then the projection-only refinement (fast; with the size prior
+    of ``config.losses.size_prior_weight`` where that is on)."""
     init, robust = fast_settings(config).initialisation, config.robust
     clearance = robust.ground_clearance > 0
     start = boxes_from_mask_boxes(
@@ -136,6 +148,7 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
         config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
         diou_weight=config.losses.diou_weight,
         project=functools.partial(clearance_projected_boxes, config=robust),
+        size_penalty=size_penalty_of(config),
     )
 
 

@@ -197,6 +197,20 @@ class LossConfig:
     """Ablation switch: render silhouettes and add the silhouette loss."""
     use_residual: bool = True
     """Ablation switch: add the residual distance field (after the warm-up)."""
+    size_prior_weight: float = 0.0
+    """Weight of the size prior (:func:`vsrd.autolabel.losses.size_prior_penalty`: per box
+    ``sum_d ((log size_d - log size_prior_d) / size_prior_sigma_d)^2 / 2``, averaged over the
+    boxes) in the loop's loss and, per box, in the projection-only start search (the fast mask
+    start and the near cars' yaw hypotheses). 0 = off (every preset). A car's length is a slow
+    direction of the projection fit (seen from behind it trades against the depth), so the
+    boxes keep roughly their start's length; the prior pulls a box whose masks say little
+    about its size towards ``size_prior``."""
+    size_prior: tuple[float, float, float] = (4.6, 1.6, 1.84)
+    """Prior (length, height, width), metres: the mean car of the synthetic generator's body
+    types (:data:`vsrd.data.synthetic_cars.BODY_TYPES`; KITTI's cars average about
+    3.9 x 1.5 x 1.6 m)."""
+    size_prior_sigma: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    """Standard deviation of ``log size`` per axis (0.1: a box 10 % off the prior costs 0.5)."""
 
 
 @dataclass(frozen=True)

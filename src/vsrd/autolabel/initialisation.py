@@ -166,13 +166,16 @@ def fit_yaw_hypotheses(
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
+    size_penalty: Callable[[Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "K N 3"], Float[Tensor, "K N 3"], Float[Tensor, "K N"], Float[Tensor, "K N"]]:
     """Every hypothesis of :func:`refine_by_projection` (``K = yaw_hypotheses`` yaws per box,
-    ``yaw + k pi / K``), each fitted to the multi-view projection loss alone.
+    ``yaw + k pi / K``), each fitted to the multi-view projection loss alone (plus, with
+    ``size_penalty``, that per-box penalty of the sizes ``(K N, 3)`` -> ``(K N,)``, e.g. the
+    size prior of ``LossConfig.size_prior_weight``).
 
     Returns:
         ``(centre, size, yaw, loss)`` of all ``K`` hypotheses per box (hypothesis-major),
-        gravity-aligned frame, detached; ``loss`` the final per-box projection loss.
+        gravity-aligned frame, detached; ``loss`` the final per-box loss.
     """
     num_boxes, hypotheses = centre.shape[0], max(config.yaw_hypotheses, 1)
     offsets = torch.arange(hypotheses, dtype=centre.dtype) * (math.pi / hypotheses)
@@ -190,9 +193,10 @@ def fit_yaw_hypotheses(
         projected, _ = project(
             box_centre, box_size, box_yaw, aligned_to_view, intrinsics, image_size, near
         )
-        return projection_loss_per_instance(
+        loss = projection_loss_per_instance(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
         )
+        return loss if size_penalty is None else loss + size_penalty(box_size)
 
     minimise(per_box_loss, optimizer, config.search_steps)
     with torch.no_grad():
@@ -219,6 +223,7 @@ def refine_by_projection(
     huber_weight: float = 1.0,
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
+    size_penalty: Callable[[Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]:
     """Per box, fit ``yaw_hypotheses`` yaws to the multi-view projection loss; keep the best.
 
@@ -228,7 +233,8 @@ def refine_by_projection(
 
     ``project`` maps ``(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)`` to
     the 2D boxes compared with the masks (default :func:`vsrd.geometry.project_boxes`; e.g.
-    :func:`vsrd.autolabel.robust.clearance_projected_boxes` with its config bound).
+    :func:`vsrd.autolabel.robust.clearance_projected_boxes` with its config bound);
+    ``size_penalty`` as in :func:`fit_yaw_hypotheses`.
 
     Returns:
         ``(centre, size, yaw)`` of the winning hypotheses, gravity-aligned frame, detached.
@@ -239,7 +245,7 @@ def refine_by_projection(
     all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
         centre, size, yaw, mask_boxes, mask_visible, aligned_to_view, intrinsics, image_size,
         location_range, half_size_range, config=config, near=near, huber_weight=huber_weight,
-        diou_weight=diou_weight, project=project,
+        diou_weight=diou_weight, project=project, size_penalty=size_penalty,
     )
     best = loss.min(dim=0).indices  # the first of equal losses
     column = torch.arange(num_boxes, device=best.device)

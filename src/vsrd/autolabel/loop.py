@@ -43,11 +43,17 @@ from vsrd.autolabel.components import (
     fast_settings,
     project_view_boxes,
     ray_poses,
+    size_penalty_of,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
 from vsrd.autolabel.initialisation import fit_yaw_hypotheses
-from vsrd.autolabel.losses import projection_loss, silhouette_loss, silhouette_loss_part
+from vsrd.autolabel.losses import (
+    projection_loss,
+    silhouette_loss,
+    silhouette_loss_part,
+    size_prior_penalty,
+)
 from vsrd.autolabel.matching import match_instances
 from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
@@ -262,12 +268,16 @@ def loss_terms(
     batch: RayBatch | None,
     schedule: StepSchedule,
     config: AutolabelConfig,
+    size: Float[Tensor, "N 3"] | None = None,
 ) -> dict[str, Float[Tensor, ""]]:
     """The loss terms of one step, unweighted: ``projection`` (all views where the matched
-    instance is visible), ``silhouette`` (BCE of the rendered rays, when rendered) and
-    ``eikonal`` (when the residual field is on). Absent terms are 0. ``config.robust`` may
-    weigh the views of the projection loss and the rays of the silhouette loss
-    (:mod:`vsrd.autolabel.robust`)."""
+    instance is visible), ``silhouette`` (BCE of the rendered rays, when rendered),
+    ``eikonal`` (when the residual field is on) and ``size_prior`` (the boxes' mean
+    :func:`~vsrd.autolabel.losses.size_prior_penalty` of their sizes ``size`` (N, 3), metres,
+    only when ``config.losses.size_prior_weight`` is on and ``size`` given). Other absent
+    terms are 0.
+    ``config.robust`` may weigh the views of the projection loss and the rays of the
+    silhouette loss (:mod:`vsrd.autolabel.robust`)."""
     losses, robust = config.losses, config.robust
     zero = projected.new_zeros(())
     mask_boxes = compared_mask_boxes(projected, views, instance_of_box)
@@ -284,6 +294,9 @@ def loss_terms(
         "silhouette": zero,
         "eikonal": zero,
     }
+    if losses.size_prior_weight > 0 and size is not None and len(size):
+        terms["size_prior"] = size_prior_penalty(size, losses.size_prior,
+                                                 losses.size_prior_sigma).mean()
     if rendered is not None:
         targets, weights = silhouette_targets(projected, views, instance_of_box, batch, config)
         terms["silhouette"] = (silhouette_loss(rendered.labels, targets) if weights is None
@@ -296,9 +309,12 @@ def loss_terms(
 def total_loss(
     terms: dict[str, Tensor], config: AutolabelConfig, schedule: StepSchedule, rendered: bool
 ) -> Float[Tensor, ""]:
-    """``lambda_proj L_proj + lambda_slh L_slh + lambda_reg L_eik`` (terms that ran only)."""
+    """``lambda_proj L_proj + lambda_slh L_slh + lambda_reg L_eik`` (terms that ran only)
+    ``+ size_prior_weight L_size`` (where on)."""
     losses = config.losses
     total = losses.projection_weight * terms["projection"]
+    if "size_prior" in terms:
+        total = total + losses.size_prior_weight * terms["size_prior"]
     if rendered:
         total = total + losses.silhouette_weight * terms["silhouette"]
         if schedule.residual_on:
@@ -448,7 +464,8 @@ def optimise_target(
             else:
                 rendered = render(scene, origins, directions, schedule, config, generator,
                                   poses=poses)
-        terms = loss_terms(projected, views, instance_of_box, rendered, batch, schedule, config)
+        terms = loss_terms(projected, views, instance_of_box, rendered, batch, schedule, config,
+                           size=view_boxes.size)
         if chunked is not None:
             terms.update(chunked)
         # With chunks, the rendered terms are constants here (already back-propagated).
@@ -572,6 +589,7 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
         config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
         diou_weight=config.losses.diou_weight,
         project=functools.partial(clearance_projected_boxes, config=robust),
+        size_penalty=size_penalty_of(config),
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()

@@ -105,6 +105,24 @@ def projection_loss_per_instance(
     return (per_pair * weights).sum(dim=0) / weights.sum(dim=0).clamp(min=1.0)
 
 
+def size_prior_penalty(
+    size: Float[Tensor, "N 3"],
+    prior: tuple[float, float, float],
+    sigma: tuple[float, float, float],
+) -> Float[Tensor, " N"]:
+    """Per box, ``sum_d ((log size[n, d] - log prior[d]) / sigma[d])^2 / 2`` over (length,
+    height, width) in metres: the negative log of a log-normal size prior, up to a constant.
+
+    Example:
+        >>> size_prior_penalty(torch.tensor([[4.6, 1.6, 1.84], [4.6 * 1.1, 1.6, 1.84]]),
+        ...                    (4.6, 1.6, 1.84), (0.1, 0.1, 0.1))
+        tensor([0.0000, 0.4542])
+    """
+    log_prior = torch.log(size.new_tensor(prior))
+    scaled = (torch.log(size) - log_prior) / size.new_tensor(sigma)
+    return 0.5 * (scaled**2).sum(dim=-1)
+
+
 def silhouette_loss(
     rendered: Float[Tensor, "R N"], targets: Float[Tensor, "R N"]
 ) -> Float[Tensor, ""]:
