@@ -200,6 +200,9 @@ CONFIGS = {
         fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
     "new-static+ids+cut+fill+yaw+prior": lambda: fill_yaw_with(
         losses=LossConfig(use_residual=False, size_prior_weight=1.0)),
+    "new-static+ids+cut+fill+yaw+search300+wsearch": lambda: dataclasses.replace(
+        static_robust_with(**FILL_YAW, weighted_start_search=True),
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
     "new-static+ids+cut+fill+yaw+prior+search300": lambda: fill_yaw_with(
         losses=LossConfig(use_residual=False, size_prior_weight=1.0),
         fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),

@@ -42,7 +42,7 @@ from vsrd.autolabel.motion import (
     ray_box_poses,
 )
 from vsrd.autolabel.motion_decision import motion_start
-from vsrd.autolabel.robust import clearance_projected_boxes
+from vsrd.autolabel.robust import clearance_projected_boxes, robust_projection_loss_per_instance
 from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
@@ -128,10 +128,29 @@ def size_penalty_of(config: AutolabelConfig) -> Callable[[Tensor], Tensor] | Non
         size, losses.size_prior, losses.size_prior_sigma)
 
 
+def start_search_losses(config: AutolabelConfig) -> dict:
+    """The keyword arguments of the projection-only start search
+    (:func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) that ``config`` sets: the
+    projection weights, the body-and-wheel-contact projection, the size prior
+    (:func:`size_penalty_of`) and, with ``config.robust.weighted_start_search``, the loop's
+    view weighting (:func:`~vsrd.autolabel.robust.robust_projection_loss_per_instance`)."""
+    robust, losses = config.robust, config.losses
+    weighted = robust.weighted_start_search and robust.view_weighting != "none"
+    return dict(
+        near=config.optim.projection_near, huber_weight=losses.huber_weight,
+        diou_weight=losses.diou_weight,
+        project=functools.partial(clearance_projected_boxes, config=robust),
+        size_penalty=size_penalty_of(config),
+        instance_loss=functools.partial(
+            robust_projection_loss_per_instance, config=robust, huber_weight=losses.huber_weight,
+            diou_weight=losses.diou_weight) if weighted else None,
+    )
+
+
 def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     """One box per target instance (column order of ``views``) from its target-view mask box:
-    the single-view estimate, then the projection-only refinement (fast; with the size prior
-    of ``config.losses.size_prior_weight`` where that is on)."""
+    the single-view estimate, then the projection-only refinement (fast; its losses from
+    :func:`start_search_losses`)."""
     init, robust = fast_settings(config).initialisation, config.robust
     clearance = robust.ground_clearance > 0
     start = boxes_from_mask_boxes(
@@ -145,10 +164,7 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     return refine_by_projection(
         *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
-        config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
-        diou_weight=config.losses.diou_weight,
-        project=functools.partial(clearance_projected_boxes, config=robust),
-        size_penalty=size_penalty_of(config),
+        config=init, **start_search_losses(config),
     )
 
 

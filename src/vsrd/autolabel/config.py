@@ -411,6 +411,13 @@ class RobustConfig:
     """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
     near_yaw_margin: float = 0.0
     """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
+    weighted_start_search: bool = False
+    """The projection-only start search (the fast mask start, the near cars' yaw hypotheses)
+    weighs each box's views by ``view_weighting`` as the loop does
+    (:func:`robust_projection_loss_per_instance`) instead of the plain mean over its views.
+    False = the plain mean (every preset). A longer search (``InitialisationConfig.
+    search_steps``) sets the length of cars seen from behind (bench/autolabel_robust.md,
+    robust9's round), but with plain means it follows merged or cut source masks."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least

@@ -167,11 +167,15 @@ def fit_yaw_hypotheses(
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
     size_penalty: Callable[[Tensor], Tensor] | None = None,
+    instance_loss: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "K N 3"], Float[Tensor, "K N 3"], Float[Tensor, "K N"], Float[Tensor, "K N"]]:
     """Every hypothesis of :func:`refine_by_projection` (``K = yaw_hypotheses`` yaws per box,
     ``yaw + k pi / K``), each fitted to the multi-view projection loss alone (plus, with
     ``size_penalty``, that per-box penalty of the sizes ``(K N, 3)`` -> ``(K N,)``, e.g. the
-    size prior of ``LossConfig.size_prior_weight``).
+    size prior of ``LossConfig.size_prior_weight``). ``instance_loss`` maps ``(projected,
+    mask boxes, visible)`` ``(V, K N, 4), (V, K N, 4), (V, K N)`` to the per-box projection
+    loss ``(K N,)`` (default :func:`projection_loss_per_instance` with the weights given; e.g.
+    the view-weighted :func:`vsrd.autolabel.robust.robust_projection_loss_per_instance`).
 
     Returns:
         ``(centre, size, yaw, loss)`` of all ``K`` hypotheses per box (hypothesis-major),
@@ -195,7 +199,7 @@ def fit_yaw_hypotheses(
         )
         loss = projection_loss_per_instance(
             projected, targets, visible, huber_weight=huber_weight, diou_weight=diou_weight
-        )
+        ) if instance_loss is None else instance_loss(projected, targets, visible)
         return loss if size_penalty is None else loss + size_penalty(box_size)
 
     minimise(per_box_loss, optimizer, config.search_steps)
@@ -224,6 +228,7 @@ def refine_by_projection(
     diou_weight: float = 0.1,
     project: Callable[..., tuple[Tensor, Tensor]] = project_boxes,
     size_penalty: Callable[[Tensor], Tensor] | None = None,
+    instance_loss: Callable[[Tensor, Tensor, Tensor], Tensor] | None = None,
 ) -> tuple[Float[Tensor, "N 3"], Float[Tensor, "N 3"], Float[Tensor, " N"]]:
     """Per box, fit ``yaw_hypotheses`` yaws to the multi-view projection loss; keep the best.
 
@@ -234,7 +239,7 @@ def refine_by_projection(
     ``project`` maps ``(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)`` to
     the 2D boxes compared with the masks (default :func:`vsrd.geometry.project_boxes`; e.g.
     :func:`vsrd.autolabel.robust.clearance_projected_boxes` with its config bound);
-    ``size_penalty`` as in :func:`fit_yaw_hypotheses`.
+    ``size_penalty`` and ``instance_loss`` as in :func:`fit_yaw_hypotheses`.
 
     Returns:
         ``(centre, size, yaw)`` of the winning hypotheses, gravity-aligned frame, detached.
@@ -246,6 +251,7 @@ def refine_by_projection(
         centre, size, yaw, mask_boxes, mask_visible, aligned_to_view, intrinsics, image_size,
         location_range, half_size_range, config=config, near=near, huber_weight=huber_weight,
         diou_weight=diou_weight, project=project, size_penalty=size_penalty,
+        instance_loss=instance_loss,
     )
     best = loss.min(dim=0).indices  # the first of equal losses
     column = torch.arange(num_boxes, device=best.device)

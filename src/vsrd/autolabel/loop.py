@@ -14,7 +14,6 @@ ground truth. Frame: the target's gravity-aligned frame; metres, radians, pixels
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 import math
 import time
@@ -43,7 +42,7 @@ from vsrd.autolabel.components import (
     fast_settings,
     project_view_boxes,
     ray_poses,
-    size_penalty_of,
+    start_search_losses,
 )
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.fields import BoxParameters, ResidualDistanceField
@@ -60,7 +59,6 @@ from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
     bounded_mask_boxes,
-    clearance_projected_boxes,
     interpolated_mask_boxes,
     project_mask_boxes,
     robust_projection_loss,
@@ -586,10 +584,7 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
         *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
-        config=init, near=config.optim.projection_near, huber_weight=config.losses.huber_weight,
-        diou_weight=config.losses.diou_weight,
-        project=functools.partial(clearance_projected_boxes, config=robust),
-        size_penalty=size_penalty_of(config),
+        config=init, **start_search_losses(config),
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()

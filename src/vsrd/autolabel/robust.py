@@ -115,16 +115,31 @@ def robust_projection_loss(
         >>> float(robust_projection_loss(box, box, torch.tensor([[True]]), RobustConfig()))
         0.0
     """
+    per_instance = robust_projection_loss_per_instance(projected, mask_boxes, visible, config,
+                                                       huber_weight, diou_weight)
+    # Each instance keeps its share of the total (its visible views), whatever its weights.
+    views = visible.to(per_instance.dtype).sum(dim=0)
+    return (per_instance * views).sum() / views.sum().clamp(min=1.0)
+
+
+def robust_projection_loss_per_instance(
+    projected: Float[Tensor, "V N 4"],
+    mask_boxes: Float[Tensor, "V N 4"],
+    visible: Bool[Tensor, "V N"],
+    config: RobustConfig,
+    huber_weight: float = 1.0,
+    diou_weight: float = 0.1,
+) -> Float[Tensor, " N"]:
+    """Per instance, the :func:`robust_view_weights`-weighted mean of its views' projection
+    residuals ``sum_v w r / sum_v w`` (per (view, edge) weights with ``config.edge_weights``);
+    with all weights 1 it is :func:`vsrd.autolabel.losses.projection_loss_per_instance`
+    (0 for an instance visible nowhere)."""
     residual = per_view_projection_residual(projected, mask_boxes, huber_weight, diou_weight)
     weights = robust_view_weights(residual, visible, config)
-    # Each instance keeps its share of the total (its visible views), whatever its weights.
     if config.edge_weights:
-        per_instance = edge_weighted_projection(projected, mask_boxes, visible, weights, config,
-                                                huber_weight, diou_weight)
-    else:
-        per_instance = (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
-    views = visible.to(residual.dtype).sum(dim=0)
-    return (per_instance * views).sum() / views.sum().clamp(min=1.0)
+        return edge_weighted_projection(projected, mask_boxes, visible, weights, config,
+                                        huber_weight, diou_weight)
+    return (weights * residual).sum(dim=0) / weights.sum(dim=0).clamp(min=1e-9)
 
 
 def edge_weighted_projection(
