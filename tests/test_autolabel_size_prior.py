@@ -1,5 +1,6 @@
 """The size prior (``LossConfig.size_prior_weight``): its penalty, its term in the loop's loss,
-its pull on the projection-only start search, and that every preset leaves it off. The scene
+its pull on the projection-only start search, and that every preset leaves it off; the
+view-weighted start search (``RobustConfig.weighted_start_search``). The scene
 is the hand-made camera of ``test_autolabel_fast`` (mask boxes = projected true boxes); the
 true lengths only evaluate."""
 
@@ -14,12 +15,14 @@ import torch
 import box_scene
 from box_scene import one_thread, scene  # noqa: F401  (fixtures)
 from test_autolabel_fast import IMAGE_SIZE, K, LOCATION_RANGE, _aligned_to_camera, _mask_boxes, _views
-from vsrd.autolabel.components import size_penalty_of
-from vsrd.autolabel.config import InitialisationConfig, LossConfig, PRESETS, fast_preset
-from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
+from vsrd.autolabel.components import size_penalty_of, start_search_losses
+from vsrd.autolabel.config import PRESETS, InitialisationConfig, LossConfig, RobustConfig, fast_preset
+from vsrd.autolabel.initialisation import boxes_from_mask_boxes, fit_yaw_hypotheses, refine_by_projection
 from vsrd.autolabel.loop import optimise_target, step_schedule, total_loss
-from vsrd.autolabel.losses import size_prior_penalty
+from vsrd.autolabel.losses import projection_loss_per_instance, size_prior_penalty
+from vsrd.autolabel.robust import robust_projection_loss_per_instance
 from vsrd.autolabel.views import load_views
+from vsrd.geometry import project_boxes
 
 PRIOR, SIGMA = (4.6, 1.6, 1.84), (0.1, 0.1, 0.1)
 HALF_SIZES = ((1.5, 2.5), (0.75, 1.0), (0.75, 1.0))
@@ -107,3 +110,41 @@ def test_the_loop_records_and_adds_the_size_term(scene):  # noqa: F811
             record["projection"] + record["silhouette"] + record["size_prior"], rel=1e-5)
     off = dataclasses.replace(config, losses=LossConfig(use_residual=False))
     assert "size_prior" not in optimise_target(views, off).loss_history[0]
+
+
+def test_weighted_per_instance_loss_is_the_plain_one_without_weighting():
+    torch.manual_seed(0)
+    projected = torch.rand(6, 3, 4, dtype=torch.float64) * 100
+    masks = projected + torch.randn(6, 3, 4, dtype=torch.float64) * 3
+    visible = torch.rand(6, 3) > 0.3
+    visible[:, 2] = False
+    plain = projection_loss_per_instance(projected, masks, visible)
+    torch.testing.assert_close(robust_projection_loss_per_instance(
+        projected, masks, visible, RobustConfig(view_weighting="none")), plain)
+    assert float(plain[2]) == 0.0
+
+
+def test_the_weighted_start_search_minimises_the_view_weighted_loss():
+    """With ``RobustConfig.weighted_start_search`` the search's per-box loss is the loop's
+    view-weighted one (here with one source mask box of the first car merged with a neighbour,
+    twice as wide), with the size prior added; off, it is the plain mean."""
+    start, masks, valid, aligned_to_view, _ = _end_on_cars()
+    merged = masks.clone()
+    merged[3, 0, 2] = merged[3, 0, 2] + (merged[3, 0, 2] - merged[3, 0, 0])
+    robust = RobustConfig(view_weighting="cauchy", weighted_start_search=True)
+    config = dataclasses.replace(fast_preset(), robust=robust,
+                                 losses=LossConfig(use_residual=False, size_prior_weight=1.0))
+    init = InitialisationConfig(car_size=(4.0, 1.6, 1.8), search_steps=20)
+    centre, size, yaw, loss = fit_yaw_hypotheses(
+        *start, merged, valid, aligned_to_view, K, IMAGE_SIZE, LOCATION_RANGE, HALF_SIZES,
+        config=init, **start_search_losses(config))
+    projected, _ = project_boxes(centre[0], size[0], yaw[0], aligned_to_view, K, IMAGE_SIZE, 0.1)
+    expected = robust_projection_loss_per_instance(projected, merged, valid, robust) + \
+        size_prior_penalty(size[0], config.losses.size_prior, config.losses.size_prior_sigma)
+    torch.testing.assert_close(loss[0], expected)
+    plain = projection_loss_per_instance(projected, merged, valid)
+    assert not torch.allclose(plain, expected)
+    off = dataclasses.replace(config, robust=RobustConfig(view_weighting="cauchy"))
+    assert start_search_losses(off)["instance_loss"] is None
+    assert start_search_losses(dataclasses.replace(config, robust=RobustConfig(
+        weighted_start_search=True)))["instance_loss"] is None  # no weighting to reuse
