@@ -245,7 +245,11 @@ class InitialisationConfig:
     camera_height: float = _CAMERA_HEIGHT
     """Height of the camera above the road along gravity (KITTI-360's rig: about 1.55 m)."""
     car_size: tuple[float, float, float] = (4.0, 1.6, 1.8)
-    """Prior (length, height, width) of a car."""
+    """Prior (length, height, width) of a car: every start box's size. The length of a car
+    seen from behind is a slow direction of the projection fit (it trades against the depth),
+    so the boxes keep much of this length: on the bench's synthetic cars (mean length 4.6 m)
+    the labels' median length error is -0.3 m with 4.0 and 0.0 with 4.6
+    (bench/autolabel_robust.md, robust9's round)."""
     initial_yaw: float = -math.pi / 2
     """Yaw of the single-view estimate: heading along the optical axis (cars along the road)."""
     border_px: float = 2.0
