@@ -238,7 +238,13 @@ per-edge view weights (2026-12-18 evening round); ``+outliers`` / ``+outliers0.5
 penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees),
 ``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held), ``+pose0.1-inloop``
 = ``+pose0.1`` with the group's labels and the confidence on the uncorrected poses
-(``pose_correction_group=False``); helper pose5's round."""
+(``pose_correction_group=False``); helper pose5's round. ``+fill+yaw+...`` (robust9's round,
+the length bias; none kept): ``+nosil`` / ``+sil0.3`` / ``+nofillbody`` / ``+clear0`` /
+``+steps500`` / ``+nosearch`` the ablations (silhouette off / weight 0.3, under-body fill off,
+ground clearance 0, no early stop, no start search), ``+start4.6`` the start's car length
+4.6 m (``InitialisationConfig.car_size``), ``+search300`` 300 start search steps, ``+prior``
+the size prior (``LossConfig.size_prior_weight`` 1), ``+wsearch`` the view-weighted start
+search (``RobustConfig.weighted_start_search``)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):
