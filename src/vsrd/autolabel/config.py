@@ -418,7 +418,8 @@ class RobustConfig:
     weighted_start_search: bool = False
     """The projection-only start search (the fast mask start, the near cars' yaw hypotheses)
     weighs each box's views by ``view_weighting`` as the loop does
-    (:func:`robust_projection_loss_per_instance`) instead of the plain mean over its views.
+    (:func:`vsrd.autolabel.robust.robust_projection_loss_per_instance`) instead of the plain
+    mean over its views.
     False = the plain mean (every preset). A longer search (``InitialisationConfig.
     search_steps``) sets the length of cars seen from behind (bench/autolabel_robust.md,
     robust9's round), but with plain means it follows merged or cut source masks."""
