@@ -46,6 +46,7 @@ def test_penalty_is_zero_at_the_prior_and_grows_with_the_log_ratio():
 def test_off_in_every_preset_and_no_penalty_when_off():
     for make in PRESETS.values():
         assert make().losses.size_prior_weight == 0.0
+        assert not make().robust.weighted_start_search
     assert size_penalty_of(fast_preset()) is None
     config = dataclasses.replace(fast_preset(), losses=LossConfig(size_prior_weight=2.0))
     size = torch.tensor([[4.0, 1.5, 1.8]], dtype=torch.float64)
