@@ -34,7 +34,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from vsrd.autolabel.config import AutolabelConfig, RobustConfig, fast_preset, robust_preset
+from vsrd.autolabel.config import (
+    AutolabelConfig,
+    FastConfig,
+    InitialisationConfig,
+    LossConfig,
+    RobustConfig,
+    fast_preset,
+    robust_preset,
+)
 from vsrd.autolabel.run import (
     label_path,
     label_target,
@@ -106,6 +114,18 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
 
+FILL_YAW = dict(relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
+                track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0,
+                near_yaw_margin=0.1)
+"""The :class:`RobustConfig` pieces of ``new-static+ids+cut+fill+yaw`` (= ``robust``, motion off)."""
+
+
+def fill_yaw_with(**parts) -> AutolabelConfig:
+    """``new-static+ids+cut+fill+yaw`` with some :class:`AutolabelConfig` fields replaced
+    (``losses``, ``fast``, ...: the length-bias ablations of robust9's round)."""
+    return dataclasses.replace(static_robust_with(**FILL_YAW), **parts)
+
+
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
@@ -161,29 +181,41 @@ CONFIGS = {
     "new-static+ids+cut+fill+few": lambda: static_robust_with(
         relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
         track_fill_min_views=4, few_view_min_sources=8, few_view_max_extra=4),
-    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1),
-    "new-static+ids+cut+fill+yaw+merge": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        merge_overlap=0.5),
+    "new-static+ids+cut+fill+yaw": lambda: static_robust_with(**FILL_YAW),
+    # Robust9's length-bias ablations (+fill+yaw with one piece changed):
+    "new-static+ids+cut+fill+yaw+nosil": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, use_silhouette=False)),
+    "new-static+ids+cut+fill+yaw+sil0.3": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, silhouette_weight=0.3)),
+    "new-static+ids+cut+fill+yaw+nofillbody": lambda: static_robust_with(
+        **FILL_YAW, fill_under_body=False),
+    "new-static+ids+cut+fill+yaw+clear0": lambda: static_robust_with(
+        **FILL_YAW, ground_clearance=0.0),
+    "new-static+ids+cut+fill+yaw+start4.6": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(car_size=(4.6, 1.6, 1.8)))),
+    "new-static+ids+cut+fill+yaw+steps500": lambda: fill_yaw_with(fast=FastConfig(min_steps=500)),
+    "new-static+ids+cut+fill+yaw+start4.6+steps500": lambda: fill_yaw_with(fast=FastConfig(
+        min_steps=500, initialisation=InitialisationConfig(car_size=(4.6, 1.6, 1.8)))),
+    "new-static+ids+cut+fill+yaw+nosearch": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=0))),
+    "new-static+ids+cut+fill+yaw+search300": lambda: fill_yaw_with(
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
+    "new-static+ids+cut+fill+yaw+prior": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, size_prior_weight=1.0)),
+    "new-static+ids+cut+fill+yaw+search300+wsearch": lambda: dataclasses.replace(
+        static_robust_with(**FILL_YAW, weighted_start_search=True),
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
+    "new-static+ids+cut+fill+yaw+prior+search300": lambda: fill_yaw_with(
+        losses=LossConfig(use_residual=False, size_prior_weight=1.0),
+        fast=FastConfig(initialisation=InitialisationConfig(search_steps=300))),
+    "new-static+ids+cut+fill+yaw+merge": lambda: static_robust_with(**FILL_YAW, merge_overlap=0.5),
     "new-static+ids+cut+fill+yaw+merge+any": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        merge_overlap=0.5, track_fill_any_frame=True),
-    "new-static+ids+cut+fill+yaw+pieces": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        mask_piece_fraction=0.2),
+        **FILL_YAW, merge_overlap=0.5, track_fill_any_frame=True),
+    "new-static+ids+cut+fill+yaw+pieces": lambda: static_robust_with(**FILL_YAW, mask_piece_fraction=0.2),
     "new-static+ids+cut+fill+yaw+pieces0.1": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        mask_piece_fraction=0.1),
+        **FILL_YAW, mask_piece_fraction=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any": lambda: static_robust_with(
-        relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_window=4,
-        track_fill_min_views=4, near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),
@@ -219,7 +251,13 @@ on; 2026-12-21 round, helper robust8);
 penalty weight 1 / 0.1 / 0.01 (that one with learning rate 0.1), sigmas 5 cm / 0.2 degrees),
 ``+poserot`` = rotations only (weight 0.1, translation sigma 0.1 mm: held), ``+pose0.1-inloop``
 = ``+pose0.1`` with the group's labels and the confidence on the uncorrected poses
-(``pose_correction_group=False``); helper pose5's round."""
+(``pose_correction_group=False``); helper pose5's round. ``+fill+yaw+...`` (robust9's round,
+the length bias; none kept): ``+nosil`` / ``+sil0.3`` / ``+nofillbody`` / ``+clear0`` /
+``+steps500`` / ``+nosearch`` the ablations (silhouette off / weight 0.3, under-body fill off,
+ground clearance 0, no early stop, no start search), ``+start4.6`` the start's car length
+4.6 m (``InitialisationConfig.car_size``), ``+search300`` 300 start search steps, ``+prior``
+the size prior (``LossConfig.size_prior_weight`` 1), ``+wsearch`` the view-weighted start
+search (``RobustConfig.weighted_start_search``)."""
 
 
 def frame_truth(exact_sequence, ground_truth, true_poses, frames):

@@ -197,6 +197,20 @@ class LossConfig:
     """Ablation switch: render silhouettes and add the silhouette loss."""
     use_residual: bool = True
     """Ablation switch: add the residual distance field (after the warm-up)."""
+    size_prior_weight: float = 0.0
+    """Weight of the size prior (:func:`vsrd.autolabel.losses.size_prior_penalty`: per box
+    ``sum_d ((log size_d - log size_prior_d) / size_prior_sigma_d)^2 / 2``, averaged over the
+    boxes) in the loop's loss and, per box, in the projection-only start search (the fast mask
+    start and the near cars' yaw hypotheses). 0 = off (every preset). A car's length is a slow
+    direction of the projection fit (seen from behind it trades against the depth), so the
+    boxes keep roughly their start's length; the prior pulls a box whose masks say little
+    about its size towards ``size_prior``."""
+    size_prior: tuple[float, float, float] = (4.6, 1.6, 1.84)
+    """Prior (length, height, width), metres: the mean car of the synthetic generator's body
+    types (:data:`vsrd.data.synthetic_cars.BODY_TYPES`; KITTI's cars average about
+    3.9 x 1.5 x 1.6 m)."""
+    size_prior_sigma: tuple[float, float, float] = (0.1, 0.1, 0.1)
+    """Standard deviation of ``log size`` per axis (0.1: a box 10 % off the prior costs 0.5)."""
 
 
 @dataclass(frozen=True)
@@ -231,7 +245,11 @@ class InitialisationConfig:
     camera_height: float = _CAMERA_HEIGHT
     """Height of the camera above the road along gravity (KITTI-360's rig: about 1.55 m)."""
     car_size: tuple[float, float, float] = (4.0, 1.6, 1.8)
-    """Prior (length, height, width) of a car."""
+    """Prior (length, height, width) of a car: every start box's size. The length of a car
+    seen from behind is a slow direction of the projection fit (it trades against the depth),
+    so the boxes keep much of this length: on the bench's synthetic cars (mean length 4.6 m)
+    the labels' median length error is -0.3 m with 4.0 and 0.0 with 4.6
+    (bench/autolabel_robust.md, robust9's round)."""
     initial_yaw: float = -math.pi / 2
     """Yaw of the single-view estimate: heading along the optical axis (cars along the road)."""
     border_px: float = 2.0
@@ -424,6 +442,14 @@ class RobustConfig:
     """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
     near_yaw_margin: float = 0.0
     """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
+    weighted_start_search: bool = False
+    """The projection-only start search (the fast mask start, the near cars' yaw hypotheses)
+    weighs each box's views by ``view_weighting`` as the loop does
+    (:func:`vsrd.autolabel.robust.robust_projection_loss_per_instance`) instead of the plain
+    mean over its views.
+    False = the plain mean (every preset). A longer search (``InitialisationConfig.
+    search_steps``) sets the length of cars seen from behind (bench/autolabel_robust.md,
+    robust9's round), but with plain means it follows merged or cut source masks."""
     relink_max_gap: int = 0
     """Id switches relinked before planning (:mod:`vsrd.autolabel.tracks`): an id whose track
     starts within this many frames after another's ended, boxes overlapping by at least
