@@ -216,6 +216,9 @@ CONFIGS = {
         **FILL_YAW, mask_piece_fraction=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+pose": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        pose_correction=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+bottom": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         cut_bottom_start_views=4),
