@@ -219,9 +219,6 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+pose": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         pose_correction=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+bottom": lambda: static_robust_with(
-        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        cut_bottom_start_views=4),
     "new-static+ids+edges": lambda: static_robust_with(relink_max_gap=3, split_max_gap=2,
                                                        edge_weights=True),
     "old-static+ids": lambda: dataclasses.replace(fast_with(relink_max_gap=3, split_max_gap=2)(),

@@ -159,8 +159,6 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
         wheel_inset=(robust.wheel_inset_length, robust.wheel_inset_width) if clearance else (0.0, 0.0),
     )
     start = tuple(value.to(views.mask_boxes.dtype).to(views.mask_boxes.device) for value in start)
-    if robust.cut_bottom_start_views > 0 and views.mask_edge_cuts is not None:
-        start = (cut_bottom_start(start[0], views, config), *start[1:])
     if init.yaw_hypotheses < 1 or init.search_steps < 1:
         return start
     return refine_by_projection(
@@ -168,49 +166,6 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
         config=init, **start_search_losses(config),
     )
-
-
-def cut_bottom_start(
-    centre: Float[Tensor, "N 3"], views: TargetViews, config: AutolabelConfig
-) -> Float[Tensor, "N 3"]:
-    """The start centres with ``config.robust.cut_bottom_start_views`` (> 0): an instance whose
-    target-view mask box has its bottom edge cut by a nearer car (``views.mask_edge_cuts``) or
-    by the image's bottom border gives no ground contact there, and its mask height is cut too;
-    its centre becomes the median (aligned x and z) of the single-view estimates of its nearest
-    views in time (at most that many) whose mask bottom is neither, each moved into the target's
-    aligned frame by its view's pose. Others keep theirs; so does one without such views.
-
-    Frames: the target's gravity-aligned frame; each view's estimate is made with its camera's
-    rotation from that frame and placed at its camera centre (a flat road: the same camera
-    height over the ground)."""
-    robust = config.robust
-    init = fast_settings(config).initialisation
-    height = views.image_size[1]
-    boxes = views.mask_boxes.double()
-    bottom_cut = views.mask_edge_cuts[..., 3] | (boxes[..., 3] >= height - 1 - init.border_px)
-    usable = views.mask_visible & ~bottom_cut  # (V, N)
-    usable[0] = False
-    redo = views.mask_visible[0] & bottom_cut[0] & usable.any(dim=0)
-    if not bool(redo.any()):
-        return centre
-    clearance = robust.ground_clearance > 0
-    inset = (robust.wheel_inset_length, robust.wheel_inset_width) if clearance else (0.0, 0.0)
-    rotations = views.aligned_to_view[:, :3, :3].double()
-    camera_centres = -(rotations.transpose(1, 2) @ views.aligned_to_view[:, :3, 3:].double())[..., 0]
-    frames = torch.as_tensor(views.frames, dtype=torch.float64)
-    result = centre.clone()
-    for n in redo.nonzero().flatten().tolist():
-        candidates = usable[:, n].nonzero().flatten()
-        order = (frames[candidates] - frames[0]).abs().argsort()
-        chosen = candidates[order[: robust.cut_bottom_start_views]].tolist()
-        estimates = torch.stack([
-            boxes_from_mask_boxes(boxes[v, n][None], views.intrinsics.double(), rotations[v],
-                                  views.image_size, init, wheel_inset=inset)[0][0] + camera_centres[v]
-            for v in chosen
-        ])
-        median = estimates.median(dim=0).values
-        result[n, 0], result[n, 2] = median[0].to(centre.dtype), median[2].to(centre.dtype)
-    return result
 
 
 INITIALISERS: dict[str, Callable[[TargetViews, AutolabelConfig], BoxStart]] = {

@@ -432,13 +432,6 @@ class RobustConfig:
     evenly)."""
     few_view_max_extra: int = 4
     """...the most extra source frames per target."""
-    cut_bottom_start_views: int = 0
-    """A car whose target-view mask bottom is cut by a nearer car (``cut_edge_px``) or by the
-    image's bottom border has no ground contact in the target view (and a cut height): its
-    mask start's centre is the median of the single-view estimates of its nearest views in
-    time, at most this many, whose mask bottom is whole
-    (:func:`vsrd.autolabel.components.cut_bottom_start`). 0 = off (the target view's own
-    estimate, from the mask height there)."""
     near_yaw_hypotheses: int = 0
     """Yaw hypotheses for near cars: the mask start's boxes nearer than ``near_yaw_depth`` are
     refitted from their yaw plus ``k pi / near_yaw_hypotheses`` (projection loss only) and take
