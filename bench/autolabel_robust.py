@@ -107,9 +107,13 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     cut edges (``cut_edge_px``, in ``robust`` since the 2026-12-18 evening round) off unless
     set, and the target-frame track fill (``track_fill_window``, in ``robust`` since the
     2026-12-18 night round) likewise, and the near cars' yaw hypotheses (``near_yaw_hypotheses``,
-    in ``robust`` since the second night round) too, so the configurations of the earlier rows
-    keep their meaning."""
-    pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0, **pieces}
+    in ``robust`` since the second night round) too, and the mask pieces, merge bounds and
+    any-frame fill (``mask_piece_fraction``, ``merge_overlap``, ``track_fill_any_frame``, in
+    ``robust`` since the 2026-12-21 round), so the configurations of the earlier rows keep
+    their meaning."""
+    pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0,
+              "mask_piece_fraction": 0.0, "merge_overlap": 0.0, "track_fill_any_frame": False,
+              **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 

@@ -93,7 +93,8 @@ def test_a_car_behind_a_pole_is_fitted_at_its_length_with_its_pieces_kept(pole_s
     assert iou_off < 0.3 and length_off > 0.4, "off: fitted to the larger piece (short, off)"
 
 
-def test_mask_pieces_are_off_in_every_preset():
+def test_mask_pieces_are_on_in_robust_only():
     assert RobustConfig().mask_piece_fraction == 0.0
-    for preset in (paper_preset, fast_preset, robust_preset):
+    for preset in (paper_preset, fast_preset):
         assert preset().robust.mask_piece_fraction == 0.0
+    assert robust_preset().robust.mask_piece_fraction == 0.2

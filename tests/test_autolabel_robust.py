@@ -220,3 +220,6 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
     assert robust.robust.merge_max_gap == 0, "merge splitting measured no gain (bench)"
     assert robust.robust.cut_edge_px == 3 and robust.robust.confidence_cut_edges
     assert not robust.robust.edge_weights, "per-edge weights measured a loss (bench)"
+    assert robust.robust.mask_piece_fraction == 0.2 and robust.robust.merge_overlap == 0.5
+    assert robust.robust.track_fill_any_frame and robust.robust.track_fill_window == 4
+    assert robust.losses.size_prior_weight == 0.0, "the size prior measured no Easy gain (bench)"

@@ -623,8 +623,13 @@ def robust_preset() -> AutolabelConfig:
     (``track_fill_window=4``, ``track_fill_min_views=4``; segmenter + pose 68.6 -> 75.7, exact
     89.3 unchanged), and near cars' starts (< 10 m) refitted from 4 yaws, taking one of 10 %
     lower projection loss (``near_yaw_hypotheses=4``; segmenter + pose 75.7 -> 78.7, exact
-    89.3 -> 91.9). Not the default: in the per-piece bench only the
-    confidence gained on noisy data without a loss on exact data."""
+    89.3 -> 91.9), and car masks split by a thin occluder (a pole) kept whole
+    (``mask_piece_fraction=0.2``), a car with no mask inside a neighbour's mask box held
+    inside it with the neighbour's edges it reaches as inward bounds (``merge_overlap=0.5``),
+    the track fill bracketed by any frame (``track_fill_any_frame``; the three together: static
+    Easy BEV@0.5 on 18 targets 78.7 -> 91.2 on segmenter + pose, 91.9 -> 100.0 on exact data).
+    Not the default: in the per-piece bench only the confidence gained on noisy data without a
+    loss on exact data."""
     fast = fast_preset()
     return dataclasses.replace(fast, preset="robust", robust=RobustConfig(
         view_weighting="cauchy", silhouette_view_weights=True, missing_mask_unknown=True,
@@ -632,6 +637,7 @@ def robust_preset() -> AutolabelConfig:
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
+        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
     ))
 
 
