@@ -220,9 +220,6 @@ CONFIGS = {
         **FILL_YAW, mask_piece_fraction=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+conf": lambda: static_robust_with(
-        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_merge_bounds=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+pose": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         pose_correction=True),

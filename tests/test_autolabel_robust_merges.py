@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import dataclasses
 
-import pytest
-
 import torch
 
 from vsrd.autolabel.config import RobustConfig
@@ -80,41 +78,3 @@ def test_a_cut_edge_that_is_also_swollen_is_free_both_ways():
     assert float(targets[0, 0, 2]) == 250.0
 
 
-
-
-def test_the_confidence_reads_the_merged_edge_as_the_loss_does():
-    """Two cars, the far one's pixels merged into the near one's mask in three of five views:
-    with ``confidence_merge_bounds`` the near car's right box is not marked down there."""
-    import math
-
-    import numpy as np
-
-    from vsrd.autolabel.config import robust_preset
-    from vsrd.autolabel.robust import project_mask_boxes
-    from vsrd.autolabel.view_confidence import score_view_consistency
-    from vsrd.autolabel.views import TargetViews
-
-    from test_autolabel_robust import IMAGE, K, driving_views
-
-    config = robust_preset()
-    centre = np.array([[-1.0, 0.75, 12.0], [1.2, 0.75, 16.0]])
-    size = np.array([[4.2, 1.5, 1.8], [4.2, 1.5, 1.8]])
-    yaw = np.array([-math.pi / 2, -math.pi / 2])
-    poses = driving_views(5)
-    projected, _ = project_mask_boxes(torch.from_numpy(centre).float(), torch.from_numpy(size).float(),
-                                      torch.from_numpy(yaw).float(), poses, K, IMAGE, 0.1, config.robust)
-    masks, visible = projected.clone(), torch.ones(5, 2, dtype=torch.bool)
-    for view in (1, 2, 3):  # the near car's mask swallowed the far one
-        masks[view, 0, :2] = torch.minimum(projected[view, 0, :2], projected[view, 1, :2])
-        masks[view, 0, 2:] = torch.maximum(projected[view, 0, 2:], projected[view, 1, 2:])
-        masks[view, 1] = 0.0
-        visible[view, 1] = False
-    views = TargetViews((0, 1, 2, 3, 4), (1, 2), K, IMAGE, torch.eye(3), poses, masks, visible,
-                        None, mask_edge_cuts=torch.zeros(5, 2, 4, dtype=torch.bool))
-    score = lambda c: score_view_consistency(centre, size, yaw, (1, 2), views, c)  # noqa: E731
-    plain = score(dataclasses.replace(config, robust=dataclasses.replace(
-        config.robust, confidence_merge_bounds=False)))
-    merged = score(dataclasses.replace(config, robust=dataclasses.replace(
-        config.robust, confidence_merge_bounds=True)))
-    assert merged[0] > plain[0] + 0.1 and merged[0] > 0.9, (plain, merged)
-    assert merged[1] == pytest.approx(plain[1]), "the absorbed car's views stay unseen"

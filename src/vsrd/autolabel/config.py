@@ -345,11 +345,6 @@ class RobustConfig:
     less certain; bounds let a wrong box through). 0.25 chosen on the exact and segmenter + pose
     runs of the 2026-12-18 evening round by rescoring their boxes offline (Spearman 0.62 / 0.73
     at 0 -> 0.72 / 0.73)."""
-    confidence_merge_bounds: bool = False
-    """With ``merge_overlap``: the view-consistency confidence compares a mask box edge that an
-    absorbed neighbour reaches as the loss does, an inward bound
-    (:func:`merged_mask_targets`; a box that stops short of a swallowed neighbour is not marked
-    down). The absorbed cars' views stay unseen there. False: the mask boxes as they are."""
     track_outlier_growth: float = 0.0
     """Source views whose mask of an instance is an outlier of its own track (box width or
     height more than ``1 + this`` times, and ``track_outlier_min_px`` pixels more than, the

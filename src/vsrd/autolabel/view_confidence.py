@@ -29,7 +29,7 @@ from torch import Tensor
 
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.losses import box_iou
-from vsrd.autolabel.robust import bounded_mask_boxes, merged_mask_targets, project_mask_boxes
+from vsrd.autolabel.robust import bounded_mask_boxes, project_mask_boxes
 from vsrd.autolabel.views import TargetViews
 
 
@@ -87,9 +87,7 @@ def score_view_consistency(
     (:func:`vsrd.autolabel.robust.project_mask_boxes`); with ``views.mask_edge_cuts`` a cut edge
     is compared as the loss compares it, a bound (:func:`vsrd.autolabel.robust.bounded_mask_boxes`:
     a box reaching behind its occluder is not marked down), and the confidence is multiplied by
-    ``(1 - cut_share) ** robust.confidence_cut_power`` (:func:`cut_share`); with
-    ``robust.confidence_merge_bounds`` the edges a neighbour merged into the mask reaches are
-    inward bounds (:func:`vsrd.autolabel.robust.merged_mask_targets`). (N,) in [0, 1]."""
+    ``(1 - cut_share) ** robust.confidence_cut_power`` (:func:`cut_share`). (N,) in [0, 1]."""
     projected, valid = project_mask_boxes(
         torch.from_numpy(centre).float(), torch.from_numpy(size).float(),
         torch.from_numpy(yaw).float(), views.aligned_to_view.cpu(), views.intrinsics.cpu(),
@@ -98,12 +96,7 @@ def score_view_consistency(
     column = {instance_id: c for c, instance_id in enumerate(views.instance_ids)}
     columns = torch.tensor([column[i] for i in instance_ids], dtype=torch.long)
     cuts = None if views.mask_edge_cuts is None else views.mask_edge_cuts.cpu()[:, columns]
-    raw_boxes, has_mask = views.mask_boxes.cpu()[:, columns], views.mask_visible.cpu()[:, columns]
-    mask_boxes = bounded_mask_boxes(projected, raw_boxes, cuts)
-    robust = config.robust
-    if robust.merge_overlap > 0 and robust.confidence_merge_bounds:
-        mask_boxes, _ = merged_mask_targets(projected, raw_boxes, mask_boxes, has_mask, has_mask,
-                                            robust)
+    mask_boxes = bounded_mask_boxes(projected, views.mask_boxes.cpu()[:, columns], cuts)
     confidence = view_consistency_confidence(
         projected, valid, mask_boxes, views.mask_visible.cpu()[:, columns],
         visible_power=config.robust.confidence_visible_power,
