@@ -220,6 +220,19 @@ CONFIGS = {
         **FILL_YAW, mask_piece_fraction=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+startcut": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        start_cut_bounds=True),
+    # Confidence variants on today's robust (static world; the boxes are the same, only the scores differ):
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median"),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_cut_power=0.5),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+seen0.5": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_visible_power=0.5),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+pose": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         pose_correction=True),

@@ -34,7 +34,7 @@ from torch import Tensor
 from vsrd.autolabel.chunk_threads import chunk_workers
 from vsrd.autolabel.config import AutolabelConfig, FastConfig
 from vsrd.autolabel.initialisation import boxes_from_mask_boxes, refine_by_projection
-from vsrd.autolabel.losses import size_prior_penalty
+from vsrd.autolabel.losses import projection_loss_per_instance, size_prior_penalty
 from vsrd.autolabel.motion import (
     MotionParameters,
     boxes_of_scene,
@@ -42,7 +42,11 @@ from vsrd.autolabel.motion import (
     ray_box_poses,
 )
 from vsrd.autolabel.motion_decision import motion_start
-from vsrd.autolabel.robust import clearance_projected_boxes, robust_projection_loss_per_instance
+from vsrd.autolabel.robust import (
+    clearance_projected_boxes,
+    robust_projection_loss_per_instance,
+    with_cut_bounds,
+)
 from vsrd.autolabel.scene import RayBoxPoses, SceneRender, SilhouetteScene
 from vsrd.autolabel.views import TargetViews
 from vsrd.geometry import project_boxes
@@ -128,22 +132,28 @@ def size_penalty_of(config: AutolabelConfig) -> Callable[[Tensor], Tensor] | Non
         size, losses.size_prior, losses.size_prior_sigma)
 
 
-def start_search_losses(config: AutolabelConfig) -> dict:
+def start_search_losses(config: AutolabelConfig, cuts: Tensor | None = None) -> dict:
     """The keyword arguments of the projection-only start search
     (:func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) that ``config`` sets: the
     projection weights, the body-and-wheel-contact projection, the size prior
-    (:func:`size_penalty_of`) and, with ``config.robust.weighted_start_search``, the loop's
-    view weighting (:func:`~vsrd.autolabel.robust.robust_projection_loss_per_instance`)."""
+    (:func:`size_penalty_of`), with ``config.robust.weighted_start_search`` the loop's
+    view weighting (:func:`~vsrd.autolabel.robust.robust_projection_loss_per_instance`) and,
+    with ``config.robust.start_cut_bounds`` and the views' ``cuts`` ((V, N, 4) or None), the
+    cut mask edges as bounds (:func:`~vsrd.autolabel.robust.with_cut_bounds`)."""
     robust, losses = config.robust, config.losses
     weighted = robust.weighted_start_search and robust.view_weighting != "none"
+    instance_loss = functools.partial(
+        robust_projection_loss_per_instance, config=robust, huber_weight=losses.huber_weight,
+        diou_weight=losses.diou_weight) if weighted else None
+    if robust.start_cut_bounds and cuts is not None:
+        instance_loss = with_cut_bounds(instance_loss or functools.partial(
+            projection_loss_per_instance, huber_weight=losses.huber_weight,
+            diou_weight=losses.diou_weight), cuts)
     return dict(
         near=config.optim.projection_near, huber_weight=losses.huber_weight,
         diou_weight=losses.diou_weight,
         project=functools.partial(clearance_projected_boxes, config=robust),
-        size_penalty=size_penalty_of(config),
-        instance_loss=functools.partial(
-            robust_projection_loss_per_instance, config=robust, huber_weight=losses.huber_weight,
-            diou_weight=losses.diou_weight) if weighted else None,
+        size_penalty=size_penalty_of(config), instance_loss=instance_loss,
     )
 
 
@@ -164,7 +174,7 @@ def mask_start(views: TargetViews, config: AutolabelConfig) -> BoxStart:
     return refine_by_projection(
         *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
-        config=init, **start_search_losses(config),
+        config=init, **start_search_losses(config, views.mask_edge_cuts),
     )
 
 

@@ -432,6 +432,12 @@ class RobustConfig:
     evenly)."""
     few_view_max_extra: int = 4
     """...the most extra source frames per target."""
+    start_cut_bounds: bool = False
+    """The mask start's projection-only search (and the near cars' yaw hypotheses) reads the
+    mask box edges cut by a nearer car (``cut_edge_px``) as bounds, as the loop does
+    (:func:`vsrd.autolabel.robust.with_cut_bounds`): a car seen only in part behind a nearer one
+    in some views is not pulled smaller and farther. False: every edge a value (the
+    2026-12-18 rounds)."""
     near_yaw_hypotheses: int = 0
     """Yaw hypotheses for near cars: the mask start's boxes nearer than ``near_yaw_depth`` are
     refitted from their yaw plus ``k pi / near_yaw_hypotheses`` (projection loss only) and take

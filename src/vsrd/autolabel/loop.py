@@ -589,7 +589,7 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     all_centre, all_size, all_yaw, loss = fit_yaw_hypotheses(
         *start, views.mask_boxes, views.mask_visible, views.aligned_to_view, views.intrinsics,
         views.image_size, config.boxes.location_range, config.boxes.half_size_range,
-        config=init, **start_search_losses(config),
+        config=init, **start_search_losses(config, views.mask_edge_cuts),
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()

@@ -25,6 +25,8 @@ Frames: boxes in the target's gravity-aligned frame; pixels; metres.
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import cv2
 import numpy as np
 import torch
@@ -337,6 +339,19 @@ def merged_mask_targets(
         targets = torch.where(swollen, torch.where(compared == mask_boxes, inner, p), compared)
         targets = torch.where(absorbed[..., None], contained, targets)
         return targets, visible | absorbed
+
+
+def with_cut_bounds(
+    instance_loss: Callable[[Tensor, Tensor, Tensor], Tensor], cuts: Bool[Tensor, "V N 4"]
+) -> Callable[[Tensor, Tensor, Tensor], Tensor]:
+    """``instance_loss(projected, mask_boxes, visible)`` of the start search's ``K = h N``
+    stacked boxes (``h`` hypotheses of ``N`` instances, hypothesis-major) with the cut mask box
+    edges as bounds (:func:`bounded_mask_boxes`, re-decided at each call; ``cuts`` of the ``N``
+    instances, repeated over the hypotheses) (``RobustConfig.start_cut_bounds``)."""
+    def loss(projected: Tensor, mask_boxes: Tensor, visible: Tensor) -> Tensor:
+        stacked = cuts.repeat(1, projected.shape[1] // cuts.shape[1], 1)
+        return instance_loss(projected, bounded_mask_boxes(projected, mask_boxes, stacked), visible)
+    return loss
 
 
 def silhouette_known(
