@@ -109,11 +109,12 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     2026-12-18 night round) likewise, and the near cars' yaw hypotheses (``near_yaw_hypotheses``,
     in ``robust`` since the second night round) too, and the mask pieces, merge bounds and
     any-frame fill (``mask_piece_fraction``, ``merge_overlap``, ``track_fill_any_frame``, in
-    ``robust`` since the 2026-12-21 round), so the configurations of the earlier rows keep
-    their meaning."""
+    ``robust`` since the 2026-12-21 round) and the confidence's mean over views
+    (``confidence_view_reduction``, ``robust``: median since the same round), so the
+    configurations of the earlier rows keep their meaning."""
     pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0,
               "mask_piece_fraction": 0.0, "merge_overlap": 0.0, "track_fill_any_frame": False,
-              **pieces}
+              "confidence_view_reduction": "mean", **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 

@@ -222,4 +222,5 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
     assert not robust.robust.edge_weights, "per-edge weights measured a loss (bench)"
     assert robust.robust.mask_piece_fraction == 0.2 and robust.robust.merge_overlap == 0.5
     assert robust.robust.track_fill_any_frame and robust.robust.track_fill_window == 4
+    assert robust.robust.confidence_view_reduction == "median"
     assert robust.losses.size_prior_weight == 0.0, "the size prior measured no Easy gain (bench)"

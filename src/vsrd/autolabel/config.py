@@ -633,7 +633,9 @@ def robust_preset() -> AutolabelConfig:
     (``mask_piece_fraction=0.2``), a car with no mask inside a neighbour's mask box held
     inside it with the neighbour's edges it reaches as inward bounds (``merge_overlap=0.5``),
     the track fill bracketed by any frame (``track_fill_any_frame``; the three together: static
-    Easy BEV@0.5 on 18 targets 78.7 -> 91.2 on segmenter + pose, 91.9 -> 100.0 on exact data).
+    Easy BEV@0.5 on 18 targets 78.7 -> 91.2 on segmenter + pose, 91.9 -> 100.0 on exact data),
+    and the view-consistency confidence's median over views (``confidence_view_reduction``;
+    Spearman >= 0.70 on every noisy data set again, 0.68 -> 0.71 on segmenter + pose).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -644,6 +646,7 @@ def robust_preset() -> AutolabelConfig:
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median",
     ))
 
 
