@@ -329,8 +329,8 @@ def merged_mask_targets(
         absorber_box = mask_boxes.gather(1, index)  # (V, j, 4): i's mask box
         tolerance = config.merge_edge_px + config.merge_edge_fraction * sides.repeat(1, 1, 2)
         reaches = absorbed[..., None] & ((p - absorber_box).abs() <= tolerance)  # (V, j, 4)
-        swollen = torch.zeros_like(reaches)
-        swollen.scatter_reduce_(1, index, reaches, reduce="amax")  # (V, i, 4)
+        # (V, i, 4): reached by any absorbed car (a count, so it runs on every device).
+        swollen = torch.zeros_like(p).scatter_add_(1, index, reaches.to(p.dtype)) > 0
         inner = torch.cat([torch.maximum(p[..., :2], mask_boxes[..., :2]),
                            torch.minimum(p[..., 2:], mask_boxes[..., 2:])], dim=-1)
         contained = torch.cat([torch.maximum(p[..., :2], absorber_box[..., :2]),
