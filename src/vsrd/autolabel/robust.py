@@ -258,6 +258,23 @@ def bounded_mask_boxes(
         return torch.where(cuts, beyond, mask_boxes)
 
 
+def share_inside(projected: Float[Tensor, "V N 4"], boxes: Float[Tensor, "V M 4"]) -> Float[Tensor, "V N M"]:
+    """Per view, the share of each projected box ``n``'s area inside each box ``m`` (pixels;
+    0 for an empty projection)."""
+    low = torch.maximum(projected[:, :, None, :2], boxes[:, None, :, :2])
+    high = torch.minimum(projected[:, :, None, 2:], boxes[:, None, :, 2:])
+    overlap = (high - low).clamp(min=0).prod(dim=-1)
+    area = (projected[..., 2:] - projected[..., :2]).clamp(min=0).prod(dim=-1).clamp(min=1e-9)
+    return overlap / area[:, :, None]
+
+
+def clipped_into(boxes: Float[Tensor, "*b 4"], bounds: Float[Tensor, "*b 4"]) -> Float[Tensor, "*b 4"]:
+    """``boxes`` with each edge that lies outside ``bounds`` moved onto it (the target of an
+    inward bound: an edge inside costs nothing)."""
+    return torch.cat([torch.maximum(boxes[..., :2], bounds[..., :2]),
+                      torch.minimum(boxes[..., 2:], bounds[..., 2:])], dim=-1)
+
+
 def absorbed_instances(
     projected: Float[Tensor, "V N 4"],
     mask_boxes: Float[Tensor, "V N 4"],
@@ -271,11 +288,8 @@ def absorbed_instances(
     column; meaningless where not absorbed)."""
     with torch.no_grad():
         p = projected.detach()
-        low = torch.maximum(p[:, :, None, :2], mask_boxes[:, None, :, :2])
-        high = torch.minimum(p[:, :, None, 2:], mask_boxes[:, None, :, 2:])
-        overlap = (high - low).clamp(min=0).prod(dim=-1)  # (V, j, i)
+        share = share_inside(p, mask_boxes)  # (V, j, i)
         sides = (p[..., 2:] - p[..., :2]).clamp(min=0)
-        share = overlap / sides.prod(dim=-1).clamp(min=1e-9)[:, :, None]
         candidate = ((sides > 0).all(dim=-1) & ~has_mask)[:, :, None] & has_mask[:, None, :]
         share = torch.where(candidate, share, torch.zeros_like(share))
         best, absorber = share.max(dim=-1)
@@ -331,10 +345,7 @@ def merged_mask_targets(
         reaches = absorbed[..., None] & ((p - absorber_box).abs() <= tolerance)  # (V, j, 4)
         # (V, i, 4): reached by any absorbed car (a count, so it runs on every device).
         swollen = torch.zeros_like(p).scatter_add_(1, index, reaches.to(p.dtype)) > 0
-        inner = torch.cat([torch.maximum(p[..., :2], mask_boxes[..., :2]),
-                           torch.minimum(p[..., 2:], mask_boxes[..., 2:])], dim=-1)
-        contained = torch.cat([torch.maximum(p[..., :2], absorber_box[..., :2]),
-                               torch.minimum(p[..., 2:], absorber_box[..., 2:])], dim=-1)
+        inner, contained = clipped_into(p, mask_boxes), clipped_into(p, absorber_box)
         # A swollen edge that is also cut (an outward bound already) is free both ways.
         targets = torch.where(swollen, torch.where(compared == mask_boxes, inner, p), compared)
         targets = torch.where(absorbed[..., None], contained, targets)
@@ -375,14 +386,7 @@ def silhouette_known(
         x1, y1, x2, y2 = projected.unbind(dim=-1)
         inside = (x1 >= margin) & (y1 >= margin) & (x2 <= width - 1 - margin) & (y2 <= height - 1 - margin)
         large = ((x2 - x1) >= config.min_box_side_px) & ((y2 - y1) >= config.min_box_side_px)
-        pairs = (projected.shape[0], projected.shape[1], mask_boxes.shape[1], 4)
-        a = projected[:, :, None, :].expand(pairs)
-        b = mask_boxes[:, None, :, :].expand(pairs)
-        low = torch.maximum(a[..., :2], b[..., :2])
-        high = torch.minimum(a[..., 2:], b[..., 2:])
-        overlap = (high - low).clamp(min=0).prod(dim=-1)
-        area = ((x2 - x1).clamp(min=0) * (y2 - y1).clamp(min=0)).clamp(min=1e-9)
-        share = overlap / area[:, :, None]
+        share = share_inside(projected, mask_boxes)
         others = mask_visible[:, None, :] & ~torch.eye(
             projected.shape[1], mask_boxes.shape[1], dtype=torch.bool, device=projected.device
         )[None]
