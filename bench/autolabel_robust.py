@@ -125,6 +125,12 @@ FILL_YAW = dict(relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_win
 """The :class:`RobustConfig` pieces of ``new-static+ids+cut+fill+yaw`` (= ``robust``, motion off)."""
 
 
+TODAY = dict(FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+             confidence_view_reduction="median")
+"""The :class:`RobustConfig` pieces of ``...+pieces+merge+any+median`` (= ``robust``, motion off,
+as of the 2026-12-21 round)."""
+
+
 def fill_yaw_with(**parts) -> AutolabelConfig:
     """``new-static+ids+cut+fill+yaw`` with some :class:`AutolabelConfig` fields replaced
     (``losses``, ``fast``, ...: the length-bias ablations of robust9's round)."""
@@ -228,6 +234,16 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median"),
+    # The lead's round of 2026-12-22 on today's robust (static world): the visible part's 2D
+    # box, cut edges by the strip rule, non-target cars' pixels unknown behind them.
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis": lambda: static_robust_with(
+        **TODAY, visible_projection=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip": lambda: static_robust_with(
+        **TODAY, visible_projection=True, cut_edge_anywhere=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+occl": lambda: static_robust_with(
+        **TODAY, nearer_occluder_unknown=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip+occl": lambda: static_robust_with(
+        **TODAY, visible_projection=True, cut_edge_anywhere=True, nearer_occluder_unknown=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_cut_power=0.5),

@@ -103,7 +103,10 @@ def optimise_and_score(
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
                        fill_under_body=config.robust.fill_under_body,
-                       cut_edge_px=config.robust.cut_edge_px)
+                       cut_edge_px=config.robust.cut_edge_px,
+                       cut_edge_anywhere=config.robust.cut_edge_anywhere,
+                       occluder_bottoms=config.robust.nearer_occluder_unknown
+                       and config.losses.use_silhouette)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     corrections = boxes.pose_corrections if config.robust.pose_correction_group else None
@@ -116,7 +119,8 @@ def optimise_and_score(
         frames = tuple(sorted(set(target.view_frames) | set(target.group_frames)))
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
-                               if config.robust.confidence_cut_edges else 0)
+                               if config.robust.confidence_cut_edges else 0,
+                               cut_edge_anywhere=config.robust.cut_edge_anywhere)
         all_views = with_corrections(all_views, corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)
