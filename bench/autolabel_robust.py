@@ -125,6 +125,11 @@ FILL_YAW = dict(relink_max_gap=3, split_max_gap=2, cut_edge_px=3, track_fill_win
 """The :class:`RobustConfig` pieces of ``new-static+ids+cut+fill+yaw`` (= ``robust``, motion off)."""
 
 
+def with_losses(config: AutolabelConfig, **fields) -> AutolabelConfig:
+    """``config`` with some :class:`LossConfig` fields replaced."""
+    return dataclasses.replace(config, losses=dataclasses.replace(config.losses, **fields))
+
+
 TODAY = dict(FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
              confidence_view_reduction="median")
 """The :class:`RobustConfig` pieces of ``...+pieces+merge+any+median`` (= ``robust``, motion off,
@@ -244,6 +249,10 @@ CONFIGS = {
         **TODAY, nearer_occluder_unknown=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip+occl": lambda: static_robust_with(
         **TODAY, visible_projection=True, cut_edge_anywhere=True, nearer_occluder_unknown=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border": lambda: static_robust_with(
+        **TODAY, border_cut_bounds=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1": lambda: with_losses(
+        static_robust_with(**TODAY, border_cut_bounds=True), size_prior_weight=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_cut_power=0.5),

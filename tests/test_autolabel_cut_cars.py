@@ -1,5 +1,6 @@
 """Cars seen only in part (issue 12): the 2D box of a projection's visible part
-(``RobustConfig.visible_projection``), cut edges by the strip rule
+(``RobustConfig.visible_projection``), the top and bottom of a mask box at the image's side
+border as bounds (``RobustConfig.border_cut_bounds``), cut edges by the strip rule
 (``RobustConfig.cut_edge_anywhere``) and the pixels of cars outside the target unknown for the
 cars they may hide (``RobustConfig.nearer_occluder_unknown``)."""
 
@@ -11,11 +12,17 @@ import pytest
 import torch
 
 from vsrd.autolabel.config import RobustConfig
-from vsrd.autolabel.robust import behind_other_cars, clearance_projected_boxes, mask_edge_cuts
-from vsrd.autolabel.views import other_car_bottoms
+from vsrd.autolabel.losses import projection_loss
+from vsrd.autolabel.robust import (
+    behind_other_cars,
+    bounded_mask_boxes,
+    clearance_projected_boxes,
+    mask_edge_cuts,
+)
+from vsrd.autolabel.views import other_car_bottoms, side_border_cuts
 from vsrd.conventions import BOX_EDGES
 from vsrd.data.sequence import Instance
-from vsrd.geometry import box_corners, project_points, projected_box_2d
+from vsrd.geometry import box_corners, project_boxes, project_points, projected_box_2d
 
 K = torch.tensor([[552.0, 0.0, 682.0], [0.0, 552.0, 238.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
 IMAGE = (1408, 376)
@@ -169,3 +176,29 @@ def test_the_pixels_of_a_car_outside_the_target_hide_only_the_cars_behind_it():
 def test_cut_edges_are_unchanged_without_an_occluder(anywhere):
     far, _ = roof_over_occluder()
     assert not mask_edge_cuts(far, (10, 10, 49, 29), np.zeros_like(far), 3, anywhere).any()
+
+
+def beside_the_camera(lengths: list[float]) -> tuple[torch.Tensor, torch.Tensor]:
+    """A parked car 5 m left of a camera driving past it (views 0.8 m apart), its far (rear)
+    end fixed, for each of ``lengths``: the plain clipped projections (L, V, 1, 4) and the
+    ideal mask boxes of the true 4.6 m car (its projection's visible part) (V, 1, 4)."""
+    views = torch.eye(4).repeat(5, 1, 1)
+    views[:, 2, 3] = -torch.arange(5, dtype=torch.float32) * 0.8
+    rear, size, yaw = 8.0, torch.tensor([[4.6, 1.6, 1.8]]), torch.tensor([1.5708])
+    def boxes(length: float, visible_only: bool = False) -> torch.Tensor:
+        centre = torch.tensor([[-5.0, 0.7, rear - length / 2]])
+        return project_boxes(centre, torch.tensor([[length, 1.6, 1.8]]), yaw, views, K.float(),
+                             IMAGE, 0.1, visible_only=visible_only)[0]
+    return torch.stack([boxes(length) for length in lengths]), boxes(4.6, visible_only=True)
+
+
+def test_side_border_bounds_stop_the_projection_loss_from_shortening_a_car_cut_by_the_border():
+    lengths = [3.4, 4.0, 4.6]
+    projected, masks = beside_the_camera(lengths)
+    assert bool((masks[:, 0, 0] == 0).all())  # every view cuts the car's near end
+    visible = torch.ones(masks.shape[:2], dtype=torch.bool)
+    cuts = torch.from_numpy(np.stack([side_border_cuts(tuple(box.tolist()), IMAGE) for box in masks[:, 0]]))[:, None]
+    plain = [float(projection_loss(p, masks, visible)) for p in projected]
+    bounded = [float(projection_loss(p, bounded_mask_boxes(p, masks, cuts), visible)) for p in projected]
+    assert plain[0] < plain[1] < plain[2]  # released code: the shorter, the better
+    assert bounded[2] <= bounded[1] + 1e-6 and bounded[2] <= bounded[0] + 1e-6

@@ -339,6 +339,11 @@ class RobustConfig:
     """With ``cut_edge_px``: an edge is cut when any nearer car's pixel lies within
     ``cut_edge_px`` beyond it along the box's side (:func:`mask_edge_cuts`' ``anywhere``), not
     only beyond the rows or columns whose extreme pixel makes the edge."""
+    border_cut_bounds: bool = False
+    """The top and bottom edges of a mask box touching the left or right image border are
+    bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of
+    the whole projection reaches as high and low as the car's out-of-image part does, which the
+    mask cannot show; released code: values."""
     confidence_cut_edges: bool = True
     """With ``cut_edge_px``: the view-consistency confidence compares a cut edge as the loss does,
     as a bound (a box reaching behind its occluder is not marked down); False: with the mask

@@ -105,6 +105,7 @@ def optimise_and_score(
                        fill_under_body=config.robust.fill_under_body,
                        cut_edge_px=config.robust.cut_edge_px,
                        cut_edge_anywhere=config.robust.cut_edge_anywhere,
+                       border_cut_bounds=config.robust.border_cut_bounds,
                        occluder_bottoms=config.robust.nearer_occluder_unknown
                        and config.losses.use_silhouette)
     boxes = optimise_target(views, config, device, on_log=on_log)
@@ -120,7 +121,9 @@ def optimise_and_score(
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0,
-                               cut_edge_anywhere=config.robust.cut_edge_anywhere)
+                               cut_edge_anywhere=config.robust.cut_edge_anywhere,
+                               border_cut_bounds=config.robust.border_cut_bounds
+                               and config.robust.confidence_cut_edges)
         all_views = with_corrections(all_views, corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)

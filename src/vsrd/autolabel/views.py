@@ -148,6 +148,7 @@ def load_views(
     cut_edge_px: int = 0,
     cut_edge_anywhere: bool = False,
     occluder_bottoms: bool = False,
+    border_cut_bounds: bool = False,
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
 
@@ -163,6 +164,8 @@ def load_views(
             many pixels (``mask_edge_cuts``; any refined car of the frame can occlude);
             ``cut_edge_anywhere``: by the strip rule (:func:`nearer_car_cuts`).
         occluder_bottoms: also build ``occluder_bottoms`` (:func:`other_car_bottoms`).
+        border_cut_bounds: a mask box touching the left or right image border also has its top
+            and bottom edges cut (:func:`side_border_cuts`), whatever ``cut_edge_px``.
     """
     masks = masks if masks is not None else RefinedMasks(sequence, config.class_name)
     target_pose = checked_pose(sequence, target.target_frame)
@@ -183,6 +186,9 @@ def load_views(
                 if cut_edge_px > 0:
                     cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px,
                                                          cut_edge_anywhere)
+                if border_cut_bounds:
+                    cuts[view, column] |= side_border_cuts(instances[instance_id].box2d,
+                                                           sequence.image_size)
     return TargetViews(
         frames=tuple(frames),
         instance_ids=target.instance_ids,
@@ -198,11 +204,25 @@ def load_views(
             target.instance_ids, sequence.image_size,
         ) if with_sdfs else None,
         timestamps=relative_times(sequence, target.target_frame, tuple(frames)),
-        mask_edge_cuts=torch.from_numpy(cuts) if cut_edge_px > 0 else None,
+        mask_edge_cuts=torch.from_numpy(cuts) if cut_edge_px > 0 or border_cut_bounds else None,
         occluder_bottoms=torch.from_numpy(np.stack([
             other_car_bottoms(masks(frame), target.instance_ids, sequence.image_size)
             for frame in frames])) if occluder_bottoms else None,
     )
+
+
+def side_border_cuts(box: tuple[float, float, float, float], image_size: tuple[int, int]) -> np.ndarray:
+    """(4,) bool: the top and bottom edges of a mask box that touches the left or right image
+    border are cut: the car goes on beyond the border, where its nearer end may reach higher
+    and lower in the image than what the image shows (the box projection's corners out there
+    do); the touching edge itself needs no bound (the projection is clipped there too).
+
+    >>> side_border_cuts((0, 230, 315, 375), (1408, 376)).tolist(), side_border_cuts((5, 230, 315, 375), (1408, 376)).tolist()
+    ([False, True, False, True], [False, False, False, False])
+    """
+    x1, _, x2, _ = box
+    touches = x1 <= 0 or x2 >= image_size[0] - 1
+    return np.array([False, touches, False, touches])
 
 
 def other_car_bottoms(
