@@ -184,7 +184,7 @@ def beside_the_camera(lengths: list[float]) -> tuple[torch.Tensor, torch.Tensor]
     ideal mask boxes of the true 4.6 m car (its projection's visible part) (V, 1, 4)."""
     views = torch.eye(4).repeat(5, 1, 1)
     views[:, 2, 3] = -torch.arange(5, dtype=torch.float32) * 0.8
-    rear, size, yaw = 8.0, torch.tensor([[4.6, 1.6, 1.8]]), torch.tensor([1.5708])
+    rear, yaw = 8.0, torch.tensor([1.5708])
     def boxes(length: float, visible_only: bool = False) -> torch.Tensor:
         centre = torch.tensor([[-5.0, 0.7, rear - length / 2]])
         return project_boxes(centre, torch.tensor([[length, 1.6, 1.8]]), yaw, views, K.float(),
