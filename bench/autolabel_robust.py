@@ -228,6 +228,10 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median"),
+    # robust11: no re-matching in the target view (box n stays on the column it was started from)
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median", hold_start_matching=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_cut_power=0.5),

@@ -399,7 +399,8 @@ def optimise_target(
     """Fit one box per target instance to the views' masks.
 
     Per step: the boxes in every view (motion component); their projections; the Hungarian
-    matching on ``-DIoU`` in the target view (view 0) every ``rematch_every`` steps; with
+    matching on ``-DIoU`` in the target view (view 0) every ``rematch_every`` steps (none with
+    ``RobustConfig.hold_start_matching``: box ``n`` stays on column ``n``); with
     ``use_silhouette``, ``rays_per_step`` mask-guided rays rendered by the renderer component;
     the loss terms; an Adam update (skipped when a gradient is non-finite); the stopping rule.
     After the last update the matching is recomputed once more, so the returned instance ids
@@ -415,7 +416,9 @@ def optimise_target(
         raise ValueError("the silhouette loss needs views loaded with with_sdfs=True")
     parts = components if components is not None else components_for(config)
     views = with_track_outliers(views, config)
-    views, filled = with_track_fill(views, config)
+    views, fixed = with_track_fill(views, config)
+    if config.robust.hold_start_matching and parts.initialiser == "mask_start":
+        fixed = torch.ones(len(views.instance_ids), dtype=torch.bool)  # box n <-> column n
     boxes_per_view, render = MOTION_MODELS[parts.motion], RENDERERS[parts.renderer]
     should_stop = STOPPING_RULES[parts.stopping](config)
     optim = config.optim
@@ -447,7 +450,7 @@ def optimise_target(
         view_boxes = boxes_per_view(scene, step_views)
         projected, _ = project_for_masks(view_boxes, step_views, config, moving_flags)
         if step % parts.rematch_every == 0:
-            instance_of_box = match_target_view(projected[0], views.mask_boxes[0], filled)
+            instance_of_box = match_target_view(projected[0], views.mask_boxes[0], fixed)
         optimizer.zero_grad(set_to_none=True)
         rendered = batch = chunked = None
         if sampler is not None:
@@ -498,7 +501,7 @@ def optimise_target(
         final_views = views if corrections is None else corrections.corrected(views)
         projected, _ = project_for_masks(boxes_per_view(scene, final_views), final_views, config,
                                          moving_flags)
-        instance_of_box = match_target_view(projected[0], views.mask_boxes[0], filled)
+        instance_of_box = match_target_view(projected[0], views.mask_boxes[0], fixed)
         centre, size, yaw = scene.boxes.decode()
     motion_out = None if scene.motion is None else final_motion(scene.boxes, scene.motion)
     if motion_out is not None:
@@ -574,7 +577,8 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     from their yaw plus ``k pi / K`` (``K`` = ``near_yaw_hypotheses``; projection loss only,
     :func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) and take the hypothesis with the
     lowest loss where it beats their own yaw's by more than the relative ``near_yaw_margin``
-    (:func:`~vsrd.autolabel.robust.near_yaw_choice`). A near car seen in a few views and cut by
+    (:func:`~vsrd.autolabel.robust.near_yaw_choice`); with ``near_yaw_refit`` the others take
+    their own yaw's refit. A near car seen in a few views and cut by
     the border keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
     ``InitialisationConfig.yaw_hypotheses`` 1, and the silhouette fit does not turn it back).
     Logged at INFO. Unchanged start when off."""
@@ -593,15 +597,16 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()
-    if not turned:
+    if not turned and not robust.near_yaw_refit:
         return start
-    log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection loss "
-             "%s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
-             ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
-             ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
-             ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
+    if turned:
+        log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection "
+                 "loss %s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
+                 ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
+                 ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
+                 ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
     column = torch.arange(len(choice))
-    pick = choice > 0
+    pick = near if robust.near_yaw_refit else choice > 0
     centre, size, yaw = (value.clone() for value in start)
     centre[pick] = all_centre[choice, column][pick].to(centre.dtype)
     size[pick] = all_size[choice, column][pick].to(size.dtype)
