@@ -448,13 +448,6 @@ class RobustConfig:
     """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
     near_yaw_margin: float = 0.0
     """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
-    near_yaw_refit: bool = False
-    """...near boxes whose own yaw wins (hypothesis 0, no turn beats it by the margin) take
-    that hypothesis's refit (its ``search_steps`` more projection-only steps from the start)
-    instead of the start itself. A near car seen in a few views whose poses disagree by a few
-    centimetres (pose noise: 5 cm is ~12 px at 2.4 m) leaves the start search turned by ~50
-    degrees; its own-yaw refit turns back (robust11's round). False: the start unchanged
-    unless turned (the 2026-12-18 rounds)."""
     hold_start_matching: bool = False
     """With the mask start: box ``n`` stays matched to instance column ``n`` (the column whose
     masks it was started from and fitted to) through the loop, instead of the Hungarian

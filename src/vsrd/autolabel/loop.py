@@ -577,8 +577,7 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     from their yaw plus ``k pi / K`` (``K`` = ``near_yaw_hypotheses``; projection loss only,
     :func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) and take the hypothesis with the
     lowest loss where it beats their own yaw's by more than the relative ``near_yaw_margin``
-    (:func:`~vsrd.autolabel.robust.near_yaw_choice`); with ``near_yaw_refit`` the others take
-    their own yaw's refit. A near car seen in a few views and cut by
+    (:func:`~vsrd.autolabel.robust.near_yaw_choice`). A near car seen in a few views and cut by
     the border keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
     ``InitialisationConfig.yaw_hypotheses`` 1, and the silhouette fit does not turn it back).
     Logged at INFO. Unchanged start when off."""
@@ -597,16 +596,15 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()
-    if not turned and not robust.near_yaw_refit:
+    if not turned:
         return start
-    if turned:
-        log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection "
-                 "loss %s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
-                 ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
-                 ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
-                 ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
+    log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection loss "
+             "%s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
+             ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
+             ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
+             ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
     column = torch.arange(len(choice))
-    pick = near if robust.near_yaw_refit else choice > 0
+    pick = choice > 0
     centre, size, yaw = (value.clone() for value in start)
     centre[pick] = all_centre[choice, column][pick].to(centre.dtype)
     size[pick] = all_size[choice, column][pick].to(size.dtype)
@@ -618,9 +616,9 @@ def match_target_view(
     projected: Float[Tensor, "N 4"], mask_boxes: Float[Tensor, "N 4"], fixed: Tensor | None
 ) -> Int[Tensor, " N"]:
     """:func:`~vsrd.autolabel.matching.match_instances` in the target view, except that the
-    ``fixed`` columns ((N,) bool; track-filled instances, with no mask there) keep their own box
-    (box ``n`` belongs to column ``n`` from the start): the others are matched among
-    themselves."""
+    ``fixed`` columns ((N,) bool; track-filled instances, with no mask there, or every column
+    with ``RobustConfig.hold_start_matching``) keep their own box (box ``n`` belongs to column
+    ``n`` from the start): the others are matched among themselves."""
     if fixed is None:
         return match_instances(projected, mask_boxes)
     instance_of_box = torch.arange(len(fixed), device=projected.device)
