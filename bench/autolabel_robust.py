@@ -232,6 +232,10 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median", hold_start_matching=True),
+    # ... and near cars whose own-yaw refit turned by more than 22.5 degrees take it (target 5)
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold+turn": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median", hold_start_matching=True, near_yaw_refit_turn=22.5),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_cut_power=0.5),

@@ -448,6 +448,12 @@ class RobustConfig:
     """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
     near_yaw_margin: float = 0.0
     """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
+    near_yaw_refit_turn: float = 0.0
+    """...near boxes whose own yaw wins (hypothesis 0) but whose own-yaw refit (its
+    ``search_steps`` more projection-only steps from the start) turned by more than this many
+    degrees take that refit instead of the start (the start search stopped mid-turn: target 5's
+    near car of the pose data, 4 views cut by the border, started 52 degrees off and its refit
+    turned back; robust11's round). 0 = off: the start unless a turned hypothesis wins."""
     hold_start_matching: bool = False
     """With the mask start: box ``n`` stays matched to instance column ``n`` (the column whose
     masks it was started from and fitted to) through the loop, instead of the Hungarian

@@ -577,7 +577,8 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     from their yaw plus ``k pi / K`` (``K`` = ``near_yaw_hypotheses``; projection loss only,
     :func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) and take the hypothesis with the
     lowest loss where it beats their own yaw's by more than the relative ``near_yaw_margin``
-    (:func:`~vsrd.autolabel.robust.near_yaw_choice`). A near car seen in a few views and cut by
+    (:func:`~vsrd.autolabel.robust.near_yaw_choice`); with ``near_yaw_refit_turn`` the others
+    take their own yaw's refit where it turned by more than that many degrees. A near car seen in a few views and cut by
     the border keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
     ``InitialisationConfig.yaw_hypotheses`` 1, and the silhouette fit does not turn it back).
     Logged at INFO. Unchanged start when off."""
@@ -596,15 +597,20 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     )
     choice = near_yaw_choice(loss, near, robust.near_yaw_margin)
     turned = torch.nonzero(choice > 0).flatten().tolist()
-    if not turned:
-        return start
-    log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection loss "
-             "%s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
-             ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
-             ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
-             ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
-    column = torch.arange(len(choice))
     pick = choice > 0
+    if robust.near_yaw_refit_turn > 0:  # own-yaw refits that turned by more than the threshold
+        turn = all_yaw[0] - start[2].to(all_yaw.dtype)
+        turn = torch.rad2deg(torch.atan2(torch.sin(turn), torch.cos(turn)).abs())
+        pick |= near & (choice == 0) & (turn > robust.near_yaw_refit_turn)
+    if not bool(pick.any()):
+        return start
+    if turned:
+        log.info("target frame %d: near instance(s) %s start turned by %s degrees (projection "
+                 "loss %s -> %s)", views.frames[0], ", ".join(str(views.instance_ids[n]) for n in turned),
+                 ", ".join(f"{float(torch.rad2deg(all_yaw[choice[n], n] - start[2][n])):.0f}" for n in turned),
+                 ", ".join(f"{float(loss[0, n]):.2f}" for n in turned),
+                 ", ".join(f"{float(loss[choice[n], n]):.2f}" for n in turned))
+    column = torch.arange(len(choice))
     centre, size, yaw = (value.clone() for value in start)
     centre[pick] = all_centre[choice, column][pick].to(centre.dtype)
     size[pick] = all_size[choice, column][pick].to(size.dtype)
