@@ -65,3 +65,31 @@ def test_near_yaw_hypotheses_are_off_in_paper_and_fast_and_on_in_robust():
     assert RobustConfig().near_yaw_hypotheses == 0
     assert paper_preset().robust.near_yaw_hypotheses == 0
     assert fast_preset().robust.near_yaw_hypotheses == 0
+
+
+def test_an_own_yaw_refit_that_turned_is_taken_with_near_yaw_refit_turn(scene):
+    """Near starts off by 30 degrees: of two hypotheses (their yaw, their yaw + 90 degrees) the
+    own yaw wins; its refit turns back toward the truth. Without ``near_yaw_refit_turn`` the
+    starts are kept as they were; with it the boxes whose refit turned by more than the
+    threshold take that refit (pose noise left target 5's near car of the pose data 52 degrees
+    off although its own-yaw refit had turned back); a threshold above the refit's turn keeps
+    the start."""
+    sequence, _, targets = scene
+    target = next(t for t in targets if t.instance_ids == (26003, 26008))
+    config = _config(2, depth=100.0)
+    views = load_views(sequence, target, target.view_frames, config.targets, with_sdfs=False)
+    centre, size, yaw = mask_start(views, config)
+    truth = [box_scene.car_in_camera(car, target.target_frame)[2] for car in box_scene.CARS]
+    start = (centre, size, yaw + math.radians(30))
+    before = [_fold_deg(float(start[2][n]) - truth[n]) for n in range(2)]
+    assert min(before) > 20
+    assert with_near_yaw_hypotheses(start, views, config) is start, "no turn beats the own yaw"
+
+    def with_turn(degrees: float):
+        robust = dataclasses.replace(config.robust, near_yaw_refit_turn=degrees)
+        return with_near_yaw_hypotheses(start, views, dataclasses.replace(config, robust=robust))
+
+    out = with_turn(10.0)
+    after = [_fold_deg(float(out[2][n]) - truth[n]) for n in range(2)]
+    assert all(a < b - 10 for a, b in zip(after, before)), (before, after)
+    assert with_turn(80.0) is start
