@@ -578,8 +578,9 @@ def with_near_yaw_hypotheses(start: BoxStart, views: TargetViews, config: Autola
     :func:`~vsrd.autolabel.initialisation.fit_yaw_hypotheses`) and take the hypothesis with the
     lowest loss where it beats their own yaw's by more than the relative ``near_yaw_margin``
     (:func:`~vsrd.autolabel.robust.near_yaw_choice`); with ``near_yaw_refit_turn`` the others
-    take their own yaw's refit where it turned by more than that many degrees. A near car seen in a few views and cut by
-    the border keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
+    take their own yaw's refit (hypothesis 0) where it turned by more than that many degrees
+    (yaw about the aligned frame's y axis). A near car seen in a few views and cut by the border
+    keeps a start turned by 45-90 degrees otherwise (the fast start fits one yaw,
     ``InitialisationConfig.yaw_hypotheses`` 1, and the silhouette fit does not turn it back).
     Logged at INFO. Unchanged start when off."""
     robust = config.robust
