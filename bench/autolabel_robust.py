@@ -239,6 +239,14 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median"),
+    # robust11: no re-matching in the target view (box n stays on the column it was started from)
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median", hold_start_matching=True),
+    # ... and near cars whose own-yaw refit turned by more than 22.5 degrees take it (target 5)
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold+turn": lambda: static_robust_with(
+        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        confidence_view_reduction="median", hold_start_matching=True, near_yaw_refit_turn=22.5),
     # The lead's round of 2026-12-22 on today's robust (static world): the visible part's 2D
     # box, cut edges by the strip rule, non-target cars' pixels unknown behind them.
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis": lambda: static_robust_with(

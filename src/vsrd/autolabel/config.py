@@ -470,6 +470,22 @@ class RobustConfig:
     """...the start box's distance (metres, aligned frame x-z) below which a box is near."""
     near_yaw_margin: float = 0.0
     """...the relative loss decrease a turned hypothesis needs (0.1 = 10 % lower)."""
+    near_yaw_refit_turn: float = 0.0
+    """...near boxes whose own yaw wins (hypothesis 0) but whose own-yaw refit (its
+    ``search_steps`` more projection-only steps from the start) turned by more than this many
+    degrees take that refit instead of the start (the start search stopped mid-turn: target 5's
+    near car of the pose data, 4 views cut by the border, started 52 degrees off and its refit
+    turned back; robust11's round). 0 = off: the start unless a turned hypothesis wins."""
+    hold_start_matching: bool = False
+    """With the mask start: box ``n`` stays matched to instance column ``n`` (the column whose
+    masks it was started from and fitted to) through the loop, instead of the Hungarian
+    ``-DIoU`` re-matching in the target view every ``rematch_every`` steps
+    (:func:`vsrd.autolabel.loop.match_target_view` with every column fixed). Two cars whose
+    target-view projections overlap (a near car cut by the border in front of another) can
+    swap boxes at every re-matching; each box is then pulled toward the other car's masks for
+    ``rematch_every`` steps at a time and the returned ids depend on the parity of the step the
+    loop stops at (pose noise changes that step). False: re-matching as released (every
+    preset)."""
     weighted_start_search: bool = False
     """The projection-only start search (the fast mask start, the near cars' yaw hypotheses)
     weighs each box's views by ``view_weighting`` as the loop does
