@@ -257,6 +257,8 @@ CONFIGS = {
         **TODAY, nearer_occluder_unknown=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip+occl": lambda: static_robust_with(
         **TODAY, visible_projection=True, cut_edge_anywhere=True, nearer_occluder_unknown=True),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+strip": lambda: static_robust_with(
+        **TODAY, cut_edge_anywhere=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border": lambda: static_robust_with(
         **TODAY, border_cut_bounds=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1": lambda: with_losses(
