@@ -232,3 +232,36 @@ def test_ground_truth_of_noisy_masks_comes_from_the_exact_maps(tmp_path: Path) -
     masks = sum(len(sequence.instances(f)) for f in sequence.frame_indices)
     boxes = sum(len(read_kitti_labels(p)) for p in clean_files if p.suffix == ".txt")
     assert masks < boxes  # the noisy masks did miss cars (else the test could not fail)
+
+
+def _files(root: Path) -> dict[Path, bytes]:
+    return {p.relative_to(root): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_noise_seed_redraws_the_noise_of_the_same_scene(tmp_path: Path) -> None:
+    """``noise_seed``: another value keeps the scene (boxes, images, exact instance maps, true
+    poses, traffic, visibility) byte for byte and redraws the noisy masks and recorded poses;
+    None is ``seed`` (the same bytes as an explicit ``noise_seed=seed``, and a config.json
+    without the field, as before it existed)."""
+    noisy = dataclasses.replace(mask_noise_preset(SMALL, "segmenter"), pose_noise_translation=0.05,
+                                pose_noise_rotation=0.2, pose_drift_translation=0.01)
+    assert noisy.noise_seed is None
+    runs = {"none": noisy, "same": dataclasses.replace(noisy, noise_seed=SMALL.seed),
+            "other": dataclasses.replace(noisy, noise_seed=SMALL.seed + 1)}
+    files = {}
+    for name, config in runs.items():
+        generate_sequence(tmp_path / name, config)
+        files[name] = _files(tmp_path / name)
+    seq = SMALL.sequence_name
+    config_file = Path("synthetic", seq, "config.json")
+    assert '"noise_seed"' not in files["none"][config_file].decode()
+    assert '"noise_seed": 6' in files["other"][config_file].decode()
+    assert files["none"].keys() == files["same"].keys() == files["other"].keys()
+    assert {k for k in files["none"] if files["none"][k] != files["same"][k]} == {config_file}
+    changed = {k for k in files["none"] if files["none"][k] != files["other"][k]}
+    root = tmp_path / "none"
+    instance_maps = {p.relative_to(root) for p in layout.instance_dir(root, seq).glob("*.png")}
+    pose_files = {Path("data_poses", seq, "cam0_to_world.txt"), Path("data_poses", seq, "poses.txt")}
+    assert changed == instance_maps | pose_files | {config_file}  # every noisy map differs
+    exact = {p.relative_to(root) for p in layout.exact_instance_dir(root, seq).glob("*.png")}
+    assert len(exact) == SMALL.frames and Path("data_poses", seq, "cam0_to_world_true.txt") in files["none"]

@@ -82,6 +82,12 @@ def make_scene(config: SynthConfig) -> Scene:
                        np.random.default_rng([config.seed, _TRAFFIC_STREAM]))
 
 
+def noise_seed_of(config: SynthConfig) -> int:
+    """The seed of the noise streams (pose, drift, mask, segmenter, track ids): ``noise_seed``,
+    or ``seed`` where it is None. The scene, traffic and pixel streams always read ``seed``."""
+    return config.seed if config.noise_seed is None else config.noise_seed
+
+
 def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> SynthSummary:
     """Generate one synthetic sequence under ``root`` in the KITTI-360 layout.
 
@@ -98,17 +104,18 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
     root = Path(root)
     sequence = config.sequence_name
     scene = make_scene(config)
+    noise_seed = noise_seed_of(config)
     true_poses = scene.camera_to_world
     recorded = true_poses
     if config.pose_noise_translation > 0 or config.pose_noise_rotation > 0:
         recorded = perturbed_poses(true_poses, config.pose_noise_translation, config.pose_noise_rotation,
-                                   np.random.default_rng([config.seed, _POSE_STREAM]))
+                                   np.random.default_rng([noise_seed, _POSE_STREAM]))
     if config.pose_drift_translation > 0 or config.pose_drift_rotation > 0:
         recorded = drifting_poses(recorded, config.pose_drift_translation, config.pose_drift_rotation,
-                                  np.random.default_rng([config.seed, _DRIFT_STREAM]))
+                                  np.random.default_rng([noise_seed, _DRIFT_STREAM]))
     car_values = [car.value for car in scene.cars]
     schedule, first_spare = track_id_schedule(car_values, config.frames, config.mask_id_switch_probability,
-                                              len(scene.cars) + 1, np.random.default_rng([config.seed, _TRACK_STREAM]))
+                                              len(scene.cars) + 1, np.random.default_rng([noise_seed, _TRACK_STREAM]))
     write_calibration(root, config)
     write_poses(root, sequence, recorded, true_poses, config)
     renderer = Renderer(scene, config)
@@ -122,8 +129,8 @@ def generate_sequence(root: Path | str, config: SynthConfig = SynthConfig()) -> 
         values = rendered.values
         seen = renderer.visibility(frame, true_poses[frame], values) if config.write_visibility else {}
         if has_mask_noise(config):
-            mask_rng = np.random.default_rng([config.seed, _MASK_STREAM, frame])
-            segmenter_rng = np.random.default_rng([config.seed, _SEGMENTER_STREAM, frame])
+            mask_rng = np.random.default_rng([noise_seed, _MASK_STREAM, frame])
+            segmenter_rng = np.random.default_rng([noise_seed, _SEGMENTER_STREAM, frame])
             track = TrackNoise(schedule[frame], one_frame_ids(frame, first_spare))
             _write_png(exact_folder / layout.frame_file_name(frame), values, config.png_compress_level)
             values = noisy_instance_map(values, rendered.distance, config, mask_rng, segmenter_rng, track)

@@ -47,6 +47,8 @@ class SynthConfig:
 
     seed: int = 0
     """Random seed; the same config gives byte-identical files."""
+    noise_seed: int | None = None
+    """Seed of the noise streams only (pose noise and drift, mask and segmenter noise, id switches and splits): another value gives the same scene, images and exact instance maps with another noise draw. None = --seed (the output of a config without it)."""
     sequence_number: Annotated[int, tyro.conf.arg(aliases=("--sequence",))] = 0
     """Sequence number: the sequence is named ``2013_05_28_drive_{number:04d}_sync``."""
     frames: int = 60

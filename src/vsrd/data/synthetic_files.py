@@ -163,6 +163,8 @@ _RUNTIME_FIELDS = ("progress", "workers")
 def config_json(config: SynthConfig) -> str:
     """The resolved generator config as written to synthetic/<seq>/config.json (byte-stable)."""
     resolved = {k: v for k, v in dataclasses.asdict(config).items() if k not in _RUNTIME_FIELDS}
+    if resolved["noise_seed"] is None:  # = seed: the files of a config without the field
+        del resolved["noise_seed"]
     return json.dumps(resolved, indent=2, sort_keys=True) + "\n"
 
 
