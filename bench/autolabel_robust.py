@@ -6,6 +6,8 @@ Usage (resumable: finished targets are skipped on rerun)::
     python bench/autolabel_robust.py --work /tmp/vsrd-robust [--data exact pose ...] \
         [--targets 6] [--configs old new +weights ...] [--threads 1]
     python bench/autolabel_robust.py --work /tmp/vsrd-robust --table
+    python bench/autolabel_robust.py --work /tmp/vsrd-robust --data segmenter+pose@1 \
+        --targets all --configs new ...   # whole plans, evaluated paired on every frame
 
 Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see ``DATA``):
 
@@ -20,6 +22,12 @@ Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see
    (predictions paired with GT by :func:`vsrd.calibration.match_labels`); Spearman of confidence
    vs BEV IoU over all labels; groups skipped for lack of sources; per-box errors at the target
    frame (yaw, length, by depth and border cut) for the bias analysis.
+
+``--targets all`` labels each configuration's whole plan and evaluates a run whose whole plan
+is finished on every frame of the sequence (the same frames for every data set, so the data
+sets compare paired; frames of skipped groups count with no labels); the table then adds the
+gap to ``exact`` (same config, same frames) and, for ``name`` / ``name@1`` / ``name@2`` (the same
+scene with noise seeds 0, 1, 2: ``SynthConfig.noise_seed``), the mean and min-max over seeds.
 """
 
 from __future__ import annotations
@@ -75,6 +83,10 @@ DRIFT = dict(pose_drift_translation=0.01, pose_drift_rotation=0.02)
 """A random walk of 1 cm and 0.02 degrees per frame and axis on top of the per-frame noise."""
 
 
+NOISE_SEEDS = (1, 2)
+"""The extra noise draws (``SynthConfig.noise_seed``) of ``pose@N`` and ``segmenter+pose@N``."""
+
+
 DATA = {
     "exact": SynthConfig(progress=False),
     "pose": SynthConfig(progress=False, **POSE_NOISE),
@@ -82,6 +94,10 @@ DATA = {
     "segmenter": SynthConfig(progress=False, **SEGMENTER),
     "segmenter+pose": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE),
     "segmenter+pose+drift": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE, **DRIFT),
+    # The same scene with other noise draws (``noise_seed``; the plain names are noise seed 0):
+    **{f"{name}@{seed}": SynthConfig(progress=False, noise_seed=seed, **noise)
+       for name, noise in (("pose", POSE_NOISE), ("segmenter+pose", {**SEGMENTER, **POSE_NOISE}))
+       for seed in NOISE_SEEDS},
     # The segmenter noise one component at a time (exact data + that component, its preset value):
     "seg-head": SynthConfig(progress=False, mask_head_resolution=SEGMENTER["mask_head_resolution"]),
     "seg-jitter": SynthConfig(progress=False, mask_jitter_px=SEGMENTER["mask_jitter_px"],
@@ -435,12 +451,37 @@ def run_config(
     return records, skipped, seconds
 
 
+ALL_FRAMES = "[all frames]"
+"""``--table``: the suffix of a row evaluated on every frame of the sequence (``--targets all``)."""
+
+
+def target_count(text: str) -> int | None:
+    """``--targets``: a count, or ``all`` (None: the whole plan)."""
+    return None if text == "all" else int(text)
+
+
+def evaluation_frames(sequence, config: AutolabelConfig, records: list[dict],
+                      whole_plan: bool) -> tuple[list[int], str]:
+    """The frames a run is evaluated on and their name: with ``whole_plan`` (``--targets all``)
+    and every target of the config's whole plan finished, every frame of the sequence
+    (``sequence``: frames a skipped group leaves unlabeled count with no labels); else the group
+    frames of its finished targets (``own targets``, the rows of the earlier rounds)."""
+    if whole_plan:
+        plan = {t.target_frame for t in plan_targets(sequence, config)[0]}
+        if plan <= {r["target_frame"] for r in records}:
+            return list(sequence.frame_indices), "sequence"
+    return sorted({f for r in records for f in r["group_frames"]}), "own targets"
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--work", type=Path, default=Path("/tmp/vsrd-robust"))
     parser.add_argument("--data", nargs="+", default=list(DATA), choices=list(DATA))
     parser.add_argument("--configs", nargs="+", default=["old", "new"], choices=list(CONFIGS))
-    parser.add_argument("--targets", type=int, default=6, help="targets per data set and config")
+    parser.add_argument("--targets", type=target_count, default=6,
+                        help="targets per data set and config, or 'all': each plan's every target, "
+                             "and a run whose whole plan is labeled is evaluated on every frame of "
+                             "the sequence (the same frames for every data set: paired)")
     parser.add_argument("--shard", type=int, nargs=2, default=[0, 1], metavar=("I", "N"),
                         help="pick the targets from shard I of N of each plan (every N-th target "
                              "from the I-th): a second run with another shard adds targets, and "
@@ -461,13 +502,16 @@ def main() -> None:
             part = json.loads(path.read_text())
             merged.update({k: part[k] for k in ("date", "machine", "targets")})
             for data, entry in part["data"].items():  # a later report wins
-                merged["data"].setdefault(data, {}).update(entry)
+                for name, row in entry.items():  # whole-plan rows beside the own-targets ones
+                    key = f"{name} {ALL_FRAMES}" if row.get("evaluated_on") == "sequence" else name
+                    merged["data"].setdefault(data, {})[key] = row
         merged["data"] = {name: merged["data"][name] for name in DATA if name in merged["data"]}
         print_table(merged)
         return
     torch.set_num_threads(args.threads)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
-              "machine": "2-core CPU sandbox, no GPU, shared", "targets": args.targets, "data": {}}
+              "machine": "2-core CPU sandbox, no GPU, shared",
+              "targets": "all" if args.targets is None else args.targets, "data": {}}
     data_sets = args.data if args.prepare or "exact" in args.data else ["exact", *args.data]
     exact_sequence = None
     for data in data_sets:
@@ -501,11 +545,11 @@ def main() -> None:
         for name, (out, records, skipped, seconds) in runs.items():
             # Each configuration on the frames its own targets label (plans differ once the
             # grouping differs); "labeled share" says how much of the sequence its full plan covers.
-            frames = sorted({f for r in records for f in r["group_frames"]})
+            config = CONFIGS[name]()
+            frames, evaluated_on = evaluation_frames(sequence, config, records, args.targets is None)
             if not frames:
                 print(f"{data} {name}: no target finished yet", flush=True)
                 continue
-            config = CONFIGS[name]()
             robust = config.robust
             ids_read = all_ids if relinked(sequence, config) is sequence else visible_ids_by_frame(
                 relinked(sequence, config), fast_preset().targets)  # the ids its plan reads
@@ -518,6 +562,8 @@ def main() -> None:
                 "targets": [r["target_frame"] for r in records],
                 "boxes": sum(len(r["boxes"]) for r in records),
                 "frames": len(frames),
+                "evaluated_on": evaluated_on,
+                "config": name,
                 "labeled_share": len({f for t in planned for f in t.group_frames}) / len(all_ids),
                 "skipped_groups": len(skipped),
                 "dropped_ids": sorted({i for r in records for i in r.get("dropped_ids", [])}),
@@ -533,6 +579,7 @@ def main() -> None:
     if args.prepare:
         return
     shard = "" if args.shard == [0, 1] else f"-shard{args.shard[0]}of{args.shard[1]}"
+    shard += "-all" if args.targets is None else ""
     path = args.report or args.work / f"report-{'-'.join(args.data)}-{'-'.join(args.configs)}{shard}.json"
     path.write_text(json.dumps(report, indent=1))
     print_table(report)
@@ -573,6 +620,64 @@ def print_table(report: dict) -> None:
             shares = (f"{b['poor_depth_over_1m']:.0%} / {b['poor_yaw_over_30']:.0%}" if m else "-")
             print(f"| {data} | {name} | {b['easy_gt']} | {b['hit']} | {b['poor']} | {b['unlabeled']} | "
                   f"{b['extra']} | {errors} | {shares} |")
+    print_gaps(report)
+
+
+def seed_groups(names: list[str]) -> dict[str, list[str]]:
+    """Data sets by noise draw: ``segmenter+pose`` (noise seed 0), ``segmenter+pose@1``, ... under
+    ``segmenter+pose``, in the order given."""
+    groups: dict[str, list[str]] = {}
+    for name in names:
+        groups.setdefault(name.split("@")[0], []).append(name)
+    return groups
+
+
+def gap_rows(report: dict) -> tuple[list[tuple], list[tuple]]:
+    """The paired comparison of the runs evaluated on every frame (``evaluated_on`` sequence):
+    per (data set, config) static Easy AP_BEV@0.5 and its gap to ``exact`` with the same config
+    (exact minus it, points; None without such an exact row), and per data set with several
+    noise seeds and config: (base, config, seeds, mean, min, max of the AP, mean, min, max of
+    the gap)."""
+    rows, by_config = [], {}
+    for data, entry in report["data"].items():
+        for r in entry.values():
+            if r.get("evaluated_on") == "sequence":
+                by_config.setdefault(r["config"], {})[data] = r["static_ap"]["bev"][0]
+    for config, aps in by_config.items():
+        exact = aps.get("exact")
+        for data, ap in aps.items():
+            rows.append((data, config, ap, None if exact is None else exact - ap))
+    spreads = []
+    for config, aps in by_config.items():
+        for base, members in seed_groups(list(aps)).items():
+            if len(members) < 2:
+                continue
+            values = np.array([aps[m] for m in members])
+            gaps = aps["exact"] - values if "exact" in aps else None
+            spreads.append((base, config, len(members), values.mean(), values.min(), values.max(),
+                            *((None,) * 3 if gaps is None else (gaps.mean(), gaps.min(), gaps.max()))))
+    return rows, spreads
+
+
+def print_gaps(report: dict) -> None:
+    """The gap-to-exact table of :func:`gap_rows` (nothing without whole-plan runs)."""
+    rows, spreads = gap_rows(report)
+    if not rows:
+        return
+    num = lambda v: "-" if v is None else f"{v:.1f}"  # noqa: E731
+    print("\nPaired (``--targets all``, every frame of the sequence): static Easy AP_BEV@0.5 and "
+          "the gap to exact (same config, same frames; exact minus the row, points)\n")
+    print("| data | config | static BEV@0.5 Easy | gap to exact |")
+    print("|---|---|---|---|")
+    for data, config, ap, gap in rows:
+        print(f"| {data} | {config} | {num(ap)} | {num(gap)} |")
+    if spreads:
+        print("\nOver noise seeds (``name`` = noise seed 0, ``name@N`` = ``--noise-seed N``; same scene)\n")
+        print("| data | config | seeds | Easy BEV@0.5 mean (min-max) | gap mean (min-max) |")
+        print("|---|---|---|---|---|")
+        for base, config, seeds, mean, low, high, gap, gap_low, gap_high in spreads:
+            print(f"| {base} | {config} | {seeds} | {num(mean)} ({num(low)}-{num(high)}) | "
+                  f"{num(gap)} ({num(gap_low)}-{num(gap_high)}) |")
 
 
 if __name__ == "__main__":
