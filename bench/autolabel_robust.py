@@ -263,18 +263,9 @@ CONFIGS = {
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold+turn": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median", hold_start_matching=True, near_yaw_refit_turn=22.5),
-    # The lead's round of 2026-12-22 on today's robust (static world): the visible part's 2D
-    # box, cut edges by the strip rule, non-target cars' pixels unknown behind them.
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis": lambda: static_robust_with(
-        **TODAY, visible_projection=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip": lambda: static_robust_with(
-        **TODAY, visible_projection=True, cut_edge_anywhere=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+occl": lambda: static_robust_with(
-        **TODAY, nearer_occluder_unknown=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+vis+strip+occl": lambda: static_robust_with(
-        **TODAY, visible_projection=True, cut_edge_anywhere=True, nearer_occluder_unknown=True),
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+strip": lambda: static_robust_with(
-        **TODAY, cut_edge_anywhere=True),
+    # The lead's round of 2026-12-22 on today's robust (static world): a mask box's top and
+    # bottom at the image's side border as bounds (+ a weak size prior). Measured and removed:
+    # +vis (visible_projection), +strip (cut_edge_anywhere), +occl (nearer_occluder_unknown).
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border": lambda: static_robust_with(
         **TODAY, border_cut_bounds=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1": lambda: with_losses(

@@ -74,7 +74,6 @@ def projected_box_2d(
     intrinsics: Float[Tensor, "*batch 3 3"],
     image_size: tuple[int, int],
     near: float = 0.1,
-    visible_only: bool = False,
 ) -> tuple[Float[Tensor, "*batch 4"], Bool[Tensor, "*batch"]]:
     """Tight 2D box ``(x1, y1, x2, y2)`` of a 3D box's projection, clipped to the image.
 
@@ -86,10 +85,6 @@ def projected_box_2d(
         corners: camera frame, metres.
         image_size: (width, height) in pixels; the result is clipped to ``[0, W-1] x [0, H-1]``.
         near: near-plane depth in metres.
-        visible_only: the box of the projection's part *inside* the image
-            (:func:`visible_box_2d`) instead of the box of the whole projection clipped to the
-            image (the released code's), which for a box cut by the image border can reach
-            far above or below what the image shows of it. Equal for boxes inside the image.
 
     Returns:
         The boxes (pixels) and whether any part of the box lies in front of the near plane and
@@ -107,13 +102,6 @@ def projected_box_2d(
     usable = torch.cat([corners[..., 2] >= near, crosses], dim=-1)
     safe = torch.where(usable[..., None], candidates, torch.ones_like(candidates))
     pixels = project_points(safe, intrinsics)
-    if visible_only:
-        ends = torch.stack([torch.where((depth_start >= near)[..., None], start, crossing_points),
-                            torch.where((depth_end >= near)[..., None], end, crossing_points)], dim=-2)
-        in_front = (depth_start >= near) | (depth_end >= near)
-        safe_ends = torch.where(in_front[..., None, None], ends, torch.ones_like(ends))
-        segments = project_points(safe_ends.flatten(-3, -2), intrinsics).unflatten(-2, (-1, 2))
-        return visible_box_2d(pixels, usable, segments, in_front, image_size)
     big = torch.finfo(pixels.dtype).max
     low = torch.where(usable[..., None], pixels, torch.full_like(pixels, big)).amin(dim=-2)
     high = torch.where(usable[..., None], pixels, torch.full_like(pixels, -big)).amax(dim=-2)
@@ -124,69 +112,6 @@ def projected_box_2d(
     boxes = torch.cat([low, high], dim=-1)
     any_usable = usable.any(dim=-1)
     valid = any_usable & (boxes[..., 2] > boxes[..., 0]) & (boxes[..., 3] > boxes[..., 1])
-    return torch.where(valid[..., None], boxes, torch.zeros_like(boxes)), valid
-
-
-def visible_box_2d(
-    points: Float[Tensor, "*batch P 2"],
-    usable: Bool[Tensor, "*batch P"],
-    segments: Float[Tensor, "*batch E 2 2"],
-    segment_usable: Bool[Tensor, "*batch E"],
-    image_size: tuple[int, int],
-) -> tuple[Float[Tensor, "*batch 4"], Bool[Tensor, "*batch"]]:
-    """The 2D box of a convex polygon's part inside the image ``[0, W-1] x [0, H-1]``.
-
-    The polygon is the convex hull of ``points`` (pixels; those not ``usable`` ignored), and
-    ``segments`` (pixels, each ``(start, end)``) hold its boundary among them (for a projected 3D
-    box: its 12 edges, near-clipped). The part inside the image is convex; its extreme points
-    are the hull's points inside the image, the segments' crossings of the image border, and
-    the image corners inside the hull (tested by the largest angular gap of the points around
-    each corner, below pi inside). Differentiable in the points and segments (min/max
-    subgradients; the image corners are constants).
-
-    Returns:
-        (x1, y1, x2, y2) pixels and whether any of the polygon is inside the image (zeros
-        where not).
-
-    >>> square = torch.tensor([[-10.0, 2], [5, 2], [5, 8], [-10, 8]])
-    >>> sides = torch.stack([square, square.roll(-1, 0)], dim=-2)
-    >>> visible_box_2d(square, torch.ones(4, dtype=torch.bool), sides, torch.ones(4, dtype=torch.bool),
-    ...                (20, 10))[0].tolist()
-    [0.0, 2.0, 5.0, 8.0]
-    """
-    width, height = image_size
-    right, bottom = float(width - 1), float(height - 1)
-    x, y = points[..., 0], points[..., 1]
-    inside = usable & (x >= 0) & (x <= right) & (y >= 0) & (y <= bottom)
-    candidates, keep = [points], [inside]
-    start, end = segments[..., 0, :], segments[..., 1, :]
-    delta = end - start
-    for axis, limit, other_limit in ((0, 0.0, bottom), (0, right, bottom), (1, 0.0, right),
-                                     (1, bottom, right)):
-        step = delta[..., axis]
-        moves = step.abs() > 1e-9
-        fraction = (limit - start[..., axis]) / torch.where(moves, step, torch.ones_like(step))
-        other = start[..., 1 - axis] + fraction * delta[..., 1 - axis]
-        on_border = torch.stack([torch.full_like(other, limit), other], dim=-1)
-        candidates.append(on_border if axis == 0 else on_border.flip(-1))
-        keep.append(segment_usable & moves & (fraction >= 0) & (fraction <= 1)
-                    & (other >= 0) & (other <= other_limit))
-    corners = points.new_tensor([[0.0, 0.0], [right, 0.0], [right, bottom], [0.0, bottom]])
-    with torch.no_grad():
-        first = usable.float().argmax(dim=-1, keepdim=True)
-        filler = torch.gather(points, -2, first[..., None].expand(*first.shape, 2))
-        around = torch.where(usable[..., None], points, filler)[..., None, :, :] - corners[:, None, :]
-        angles = torch.atan2(around[..., 1], around[..., 0]).sort(dim=-1).values
-        gaps = torch.cat([angles.diff(dim=-1), (angles[..., :1] + 2 * torch.pi) - angles[..., -1:]], dim=-1)
-        corner_inside = usable.any(dim=-1, keepdim=True) & (gaps.amax(dim=-1) < torch.pi)
-    candidates.append(corners.expand(*points.shape[:-2], 4, 2))
-    keep.append(corner_inside)
-    candidates, keep = torch.cat(candidates, dim=-2), torch.cat(keep, dim=-1)
-    big = torch.finfo(points.dtype).max
-    low = torch.where(keep[..., None], candidates, torch.full_like(candidates, big)).amin(dim=-2)
-    high = torch.where(keep[..., None], candidates, torch.full_like(candidates, -big)).amax(dim=-2)
-    boxes = torch.cat([low, high], dim=-1)
-    valid = keep.any(dim=-1) & (boxes[..., 2] > boxes[..., 0]) & (boxes[..., 3] > boxes[..., 1])
     return torch.where(valid[..., None], boxes, torch.zeros_like(boxes)), valid
 
 
@@ -214,18 +139,15 @@ def project_boxes(
     intrinsics: Float[Tensor, "3 3"],
     image_size: tuple[int, int],
     near: float,
-    visible_only: bool = False,
 ) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
     """2D boxes of N yaw-only boxes (given in one frame, e.g. a target's gravity-aligned frame) in
     each of V views, ``aligned_to_view`` mapping that frame into each view's camera; edges are
-    clipped at ``near`` metres and the boxes to the image (see :func:`projected_box_2d`, also for
-    ``visible_only``)."""
+    clipped at ``near`` metres and the boxes to the image (see :func:`projected_box_2d`)."""
     corners = box_corners(centre, size, yaw)
     in_view = points_in_views(corners.expand(aligned_to_view.shape[0], *corners.shape),
                               aligned_to_view)
     per_box_intrinsics = intrinsics.expand(*in_view.shape[:2], 3, 3)
-    return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near,
-                            visible_only=visible_only)
+    return projected_box_2d(in_view, per_box_intrinsics, image_size, near=near)
 
 
 def kitti_location(

@@ -335,10 +335,6 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
-    cut_edge_anywhere: bool = False
-    """With ``cut_edge_px``: an edge is cut when any nearer car's pixel lies within
-    ``cut_edge_px`` beyond it along the box's side (:func:`mask_edge_cuts`' ``anywhere``), not
-    only beyond the rows or columns whose extreme pixel makes the edge."""
     border_cut_bounds: bool = False
     """The top and bottom edges of a mask box touching the left or right image border are
     bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of
@@ -397,19 +393,6 @@ class RobustConfig:
     ground_clearance: float = 0.0
     """Height (m) of the car body above the box bottom for the projection loss
     (:func:`clearance_projected_boxes`); 0 = the box's own 2D box (released code)."""
-    nearer_occluder_unknown: bool = False
-    """A silhouette ray on the mask of a car that is not one of the target's instances (so not
-    rendered: seen in too few frames, not in the target frame, too small there) is unknown
-    (weight 0) for each instance whose mask box bottom in that view is higher in the image
-    than that car's (the car is nearer and may hide it) or that has no mask there; released
-    code: such pixels are background for every instance, which shortens a car seen partly
-    behind it (:func:`vsrd.autolabel.robust.behind_other_cars`)."""
-    visible_projection: bool = False
-    """The 2D box compared with a mask (projection loss, start search, view-consistency
-    confidence, merge and visibility tests) is that of the box projection's part *inside* the
-    image (:func:`vsrd.geometry.visible_box_2d`), not the projection's box clipped to the image
-    (released code): a car cut by the image border otherwise has a projected box reaching
-    far above (or below) the mask, which the fit answers by shortening the car's unseen end."""
     wheel_inset_length: float = 0.18
     """Wheel contacts sit this fraction of the length in from the box's ends."""
     wheel_inset_width: float = 0.1

@@ -58,7 +58,6 @@ from vsrd.autolabel.motion import MotionParameters, final_motion
 from vsrd.autolabel.pose_correction import pose_corrections, rigid_inverse
 from vsrd.autolabel.rays import RayBatch, RaySampler, rays_in_frame
 from vsrd.autolabel.robust import (
-    behind_other_cars,
     bounded_mask_boxes,
     interpolated_mask_boxes,
     merged_mask_targets,
@@ -208,12 +207,11 @@ def project_for_masks(
 ) -> tuple[Float[Tensor, "V N 4"], Tensor]:
     """The 2D boxes the masks are compared with: the boxes' own (paper), or with
     ``config.robust.ground_clearance`` the mask-like box of body and wheel contacts
-    (:func:`vsrd.autolabel.robust.project_mask_boxes`; also for
-    ``config.robust.visible_projection``), or with
+    (:func:`vsrd.autolabel.robust.project_mask_boxes`), or with
     ``config.motion.moving_ground_clearance`` that box for the ``moving`` boxes (``(N,)`` bool,
     the decision's flags) and the boxes' own for the others."""
     near = config.optim.projection_near
-    if config.robust.ground_clearance > 0 or config.robust.visible_projection:
+    if config.robust.ground_clearance > 0:
         return project_mask_boxes(boxes.centre, boxes.size, boxes.yaw, views.aligned_to_view,
                                   views.intrinsics, views.image_size, near, config.robust)
     plain = project_view_boxes(boxes, views, near)
@@ -250,9 +248,7 @@ def silhouette_targets(
     config: AutolabelConfig,
 ) -> tuple[Float[Tensor, "R N"], Float[Tensor, "R N"] | None]:
     """The matched instances' soft target masks at the batch's rays, and the rays' weights of
-    ``config.robust`` (:func:`~vsrd.autolabel.robust.silhouette_ray_weights`, times 0 where
-    :func:`~vsrd.autolabel.robust.behind_other_cars` with ``nearer_occluder_unknown``; None:
-    unweighted)."""
+    ``config.robust`` (:func:`~vsrd.autolabel.robust.silhouette_ray_weights`; None: unweighted)."""
     losses = config.losses
     weights = silhouette_ray_weights(
         projected.detach(), compared_mask_boxes(projected, views, instance_of_box),
@@ -260,12 +256,6 @@ def silhouette_targets(
         huber_weight=losses.huber_weight, diou_weight=losses.diou_weight,
         unknown=None if views.unknown is None else views.unknown[:, instance_of_box],
     )
-    if config.robust.nearer_occluder_unknown and views.occluder_bottoms is not None:
-        hidden = behind_other_cars(views.occluder_bottoms, views.mask_boxes[:, instance_of_box],
-                                   views.mask_visible[:, instance_of_box], batch.views,
-                                   batch.pixels)
-        weights = (torch.ones_like(batch.targets[:, instance_of_box]) if weights is None
-                   else weights) * (~hidden).to(batch.targets.dtype)
     return batch.targets[:, instance_of_box], weights
 
 

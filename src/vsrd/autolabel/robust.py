@@ -25,7 +25,6 @@ Frames: boxes in the target's gravity-aligned frame; pixels; metres.
 
 from __future__ import annotations
 
-import functools
 from collections.abc import Callable
 
 import cv2
@@ -185,16 +184,11 @@ def edge_weighted_projection(
 
 def mask_edge_cuts(
     mask: np.ndarray, box: tuple[float, float, float, float], occluders: np.ndarray, reach_px: int,
-    anywhere: bool = False,
 ) -> np.ndarray:
     """Which edges ``(x1, y1, x2, y2)`` of a mask's tight box are cut by ``occluders``: of the
     rows (for x1 / x2) or columns (for y1 / y2) whose extreme mask pixel lies on the box edge
     (within 1 px), at least half have an occluder pixel within ``reach_px`` beyond that extreme
     (the pixels that make the edge end at an occluder, not at the car's own outline).
-
-    With ``anywhere``: an edge is cut when any occluder pixel lies in the strip ``reach_px``
-    wide just beyond it, along the box's whole side (a car seen only above or beside a nearer
-    one, whose visible outline meets the occluder away from the box's extreme rows).
 
     Args:
         mask: (H, W) bool, one instance; ``box`` its tight box (pixel centres, inclusive).
@@ -210,20 +204,11 @@ def mask_edge_cuts(
     >>> o[:] = False; o[6:8, 0:5] = True                      # only the bottom-left corner
     >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2).tolist()
     [False, False, False, False]
-    >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2, anywhere=True).tolist()
-    [False, False, False, True]
     """
     cuts = np.zeros(4, dtype=bool)
     if reach_px <= 0 or not mask.any() or not occluders.any():
         return cuts
     x1, y1, x2, y2 = (int(round(v)) for v in box)
-    if anywhere:
-        height, width = occluders.shape
-        strips = (occluders[y1:y2 + 1, max(x1 - reach_px, 0):x1],
-                  occluders[max(y1 - reach_px, 0):y1, x1:x2 + 1],
-                  occluders[y1:y2 + 1, x2 + 1:min(x2 + 1 + reach_px, width)],
-                  occluders[y2 + 1:min(y2 + 1 + reach_px, height), x1:x2 + 1])
-        return np.array([strip.any() for strip in strips])
     for edge in range(4):
         along_rows = edge in (0, 2)  # x1 / x2: each row's extreme column
         lines = mask[y1:y2 + 1, :] if along_rows else mask[:, x1:x2 + 1].T
@@ -418,7 +403,6 @@ def _project_per_view(
     intrinsics: Float[Tensor, "3 3"],
     image_size: tuple[int, int],
     near: float,
-    visible_only: bool = False,
 ) -> tuple[Float[Tensor, "V N 4"], Bool[Tensor, "V N"]]:
     """:func:`vsrd.autolabel.motion.project_boxes_per_view`, the corners as
     :func:`vsrd.geometry.box_corners` makes them but with ``size`` broadcast over the views in
@@ -429,7 +413,7 @@ def _project_per_view(
     corners = local @ rotation_y(yaw).transpose(-1, -2) + centre[..., None, :]
     in_view = points_in_views(corners, aligned_to_view)
     return projected_box_2d(in_view, intrinsics.expand(*in_view.shape[:2], 3, 3), image_size,
-                            near=near, visible_only=visible_only)
+                            near=near)
 
 
 def clearance_projected_boxes(
@@ -449,8 +433,7 @@ def clearance_projected_boxes(
     :func:`vsrd.geometry.project_boxes`. Static boxes (``centre`` (N, 3), ``yaw`` (N,)) or boxes
     given per view (``centre`` (V, N, 3), ``yaw`` (V, N): view ``v`` sees box ``n`` at
     ``centre[v, n]``; then the projection is
-    :func:`_project_per_view`, in one batched closed form). With ``config.visible_projection``
-    each 2D box is that of the projection's part inside the image.
+    :func:`_project_per_view`, in one batched closed form).
 
     Example:
         >>> eye = torch.eye(4)[None]
@@ -463,8 +446,7 @@ def clearance_projected_boxes(
         >>> bool(mask[0, 0, 3] < plain[0, 0, 3]), bool(torch.allclose(mask[..., :3], plain[..., :3]))
         (True, True)
     """
-    project = functools.partial(project_boxes if centre.dim() == 2 else _project_per_view,
-                                visible_only=config.visible_projection)
+    project = project_boxes if centre.dim() == 2 else _project_per_view
     if config.ground_clearance <= 0:
         return project(centre, size, yaw, aligned_to_view, intrinsics, image_size, near)
     clearance = torch.minimum(torch.full_like(size[:, 1], config.ground_clearance), 0.5 * size[:, 1])
@@ -583,35 +565,6 @@ def silhouette_ray_weights(
         if unknown is not None:
             weights = weights * (~unknown).to(weights.dtype)
         return weights[ray_views]
-
-
-def behind_other_cars(
-    occluder_bottoms: Int[Tensor, "V H W"],
-    mask_boxes: Float[Tensor, "V N 4"],
-    mask_visible: Bool[Tensor, "V N"],
-    ray_views: Int[Tensor, " R"],
-    pixels: Float[Tensor, "R 2"],
-) -> Bool[Tensor, "R N"]:
-    """Per ray and instance: the ray lands on the mask of a car outside the target's instances
-    (``occluder_bottoms`` >= 0 there, :func:`vsrd.autolabel.views.other_car_bottoms`) whose
-    mask box bottom is lower in the image than the instance's own mask box bottom in that view
-    (nearer on a flat road), or the instance has no mask in that view: the instance may be
-    hidden there, so the pixel says nothing about it (``RobustConfig.nearer_occluder_unknown``).
-
-    Args:
-        mask_boxes, mask_visible: (V, N, 4) pixels and (V, N), columns as the rays' targets.
-        ray_views: (R,) view of each ray; ``pixels``: (R, 2) its pixel ``(u, v)``.
-
-    >>> bottoms = torch.full((1, 4, 4), -1, dtype=torch.int16); bottoms[0, 3, :] = 3
-    >>> boxes = torch.tensor([[[0.0, 0, 3, 1], [0, 0, 3, 3]]])
-    >>> behind_other_cars(bottoms, boxes, torch.ones(1, 2, dtype=torch.bool), torch.zeros(2, dtype=torch.long),
-    ...                   torch.tensor([[1.0, 3.0], [1.0, 0.0]])).tolist()
-    [[True, False], [False, False]]
-    """
-    rows, cols = pixels[:, 1].long(), pixels[:, 0].long()
-    bottom = occluder_bottoms[ray_views, rows, cols].to(mask_boxes.dtype)[:, None]
-    own_bottom = mask_boxes[ray_views, :, 3]
-    return (bottom >= 0) & (~mask_visible[ray_views] | (bottom > own_bottom))
 
 
 def weighted_silhouette_loss(

@@ -104,10 +104,7 @@ def optimise_and_score(
                        with_sdfs=config.losses.use_silhouette, masks=masks,
                        fill_under_body=config.robust.fill_under_body,
                        cut_edge_px=config.robust.cut_edge_px,
-                       cut_edge_anywhere=config.robust.cut_edge_anywhere,
-                       border_cut_bounds=config.robust.border_cut_bounds,
-                       occluder_bottoms=config.robust.nearer_occluder_unknown
-                       and config.losses.use_silhouette)
+                       border_cut_bounds=config.robust.border_cut_bounds)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     corrections = boxes.pose_corrections if config.robust.pose_correction_group else None
@@ -121,7 +118,6 @@ def optimise_and_score(
         all_views = load_views(sequence, target, frames, config.targets, with_sdfs=False,
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0,
-                               cut_edge_anywhere=config.robust.cut_edge_anywhere,
                                border_cut_bounds=config.robust.border_cut_bounds
                                and config.robust.confidence_cut_edges)
         all_views = with_corrections(all_views, corrections)

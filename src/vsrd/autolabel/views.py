@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
-from jaxtyping import Bool, Float, Int16
+from jaxtyping import Bool, Float
 from torch import Tensor
 
 from vsrd.autolabel.config import TargetConfig
@@ -57,9 +57,6 @@ class TargetViews:
         unknown: (V, N) masks treated as unknown for their instance (no projection term, no
             silhouette supervision of that instance there; ``RobustConfig.track_outlier_growth``),
             or None when none are.
-        occluder_bottoms: (V, H, W) int16, per pixel the mask box bottom row (pixels) of the
-            car *not* among the target's instances whose refined mask covers it, -1 where
-            none (``RobustConfig.nearer_occluder_unknown``), or None when not loaded.
     """
 
     frames: tuple[int, ...]
@@ -74,7 +71,6 @@ class TargetViews:
     timestamps: Float[Tensor, " V"] | None = None
     mask_edge_cuts: Bool[Tensor, "V N 4"] | None = None
     unknown: Bool[Tensor, "V N"] | None = None
-    occluder_bottoms: Int16[Tensor, "V H W"] | None = None
 
     def to(self, device: torch.device | str) -> "TargetViews":
         move = lambda tensor: None if tensor is None else tensor.to(device)  # noqa: E731
@@ -82,7 +78,7 @@ class TargetViews:
             self.frames, self.instance_ids, move(self.intrinsics), self.image_size,
             move(self.aligned_to_camera), move(self.aligned_to_view), move(self.mask_boxes),
             move(self.mask_visible), move(self.instance_sdfs), move(self.timestamps),
-            move(self.mask_edge_cuts), move(self.unknown), move(self.occluder_bottoms),
+            move(self.mask_edge_cuts), move(self.unknown),
         )
 
 
@@ -146,8 +142,6 @@ def load_views(
     masks: RefinedMasks | None = None,
     fill_under_body: bool = False,
     cut_edge_px: int = 0,
-    cut_edge_anywhere: bool = False,
-    occluder_bottoms: bool = False,
     border_cut_bounds: bool = False,
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
@@ -161,9 +155,7 @@ def load_views(
             the gap under the body filled (:func:`vsrd.autolabel.robust.fill_under_body`);
             mask boxes are unchanged.
         cut_edge_px: > 0: also find the mask box edges cut by a nearer car's mask within that
-            many pixels (``mask_edge_cuts``; any refined car of the frame can occlude);
-            ``cut_edge_anywhere``: by the strip rule (:func:`nearer_car_cuts`).
-        occluder_bottoms: also build ``occluder_bottoms`` (:func:`other_car_bottoms`).
+            many pixels (``mask_edge_cuts``; any refined car of the frame can occlude).
         border_cut_bounds: a mask box touching the left or right image border also has its top
             and bottom edges cut (:func:`side_border_cuts`), whatever ``cut_edge_px``.
     """
@@ -184,8 +176,7 @@ def load_views(
             if instance_id in instances:
                 boxes[view, column] = instances[instance_id].box2d
                 if cut_edge_px > 0:
-                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px,
-                                                         cut_edge_anywhere)
+                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px)
                 if border_cut_bounds:
                     cuts[view, column] |= side_border_cuts(instances[instance_id].box2d,
                                                            sequence.image_size)
@@ -205,9 +196,6 @@ def load_views(
         ) if with_sdfs else None,
         timestamps=relative_times(sequence, target.target_frame, tuple(frames)),
         mask_edge_cuts=torch.from_numpy(cuts) if cut_edge_px > 0 or border_cut_bounds else None,
-        occluder_bottoms=torch.from_numpy(np.stack([
-            other_car_bottoms(masks(frame), target.instance_ids, sequence.image_size)
-            for frame in frames])) if occluder_bottoms else None,
     )
 
 
@@ -225,35 +213,12 @@ def side_border_cuts(box: tuple[float, float, float, float], image_size: tuple[i
     return np.array([False, touches, False, touches])
 
 
-def other_car_bottoms(
-    instances: dict[int, Instance], instance_ids: tuple[int, ...], image_size: tuple[int, int]
-) -> np.ndarray:
-    """(H, W) int16: per pixel, the mask box bottom row (pixels) of the frame's refined car that
-    is not one of ``instance_ids`` and whose mask covers the pixel (the lowest bottom where
-    several do), -1 where no such car's mask does.
-
-    >>> m = np.zeros((4, 5), bool); m[1:3, 0:2] = True
-    >>> other_car_bottoms({7: Instance(7, "Car", m, (0, 1, 1, 2))}, (3,), (5, 4))[:, 0].tolist()
-    [-1, 2, 2, -1]
-    """
-    width, height = image_size
-    bottoms = np.full((height, width), -1, dtype=np.int16)
-    for instance_id, instance in instances.items():
-        if instance_id not in instance_ids:
-            covered = instance.mask & (bottoms < instance.box2d[3])
-            bottoms[covered] = int(round(instance.box2d[3]))
-    return bottoms
-
-
-def nearer_car_cuts(
-    instances: dict[int, Instance], instance_id: int, reach_px: int, anywhere: bool = False
-) -> np.ndarray:
+def nearer_car_cuts(instances: dict[int, Instance], instance_id: int, reach_px: int) -> np.ndarray:
     """(4,) bool: the edges of ``instance_id``'s mask box cut by the masks of the frame's other
-    cars whose box bottom is lower in the image (nearer on a flat road); ``anywhere``: the
-    strip rule of :func:`~vsrd.autolabel.robust.mask_edge_cuts`."""
+    cars whose box bottom is lower in the image (nearer on a flat road)."""
     own = instances[instance_id]
     occluders = [other.mask for i, other in instances.items()
                  if i != instance_id and other.box2d[3] > own.box2d[3]]
     if not occluders:
         return np.zeros(4, dtype=bool)
-    return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px, anywhere)
+    return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px)
