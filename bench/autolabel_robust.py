@@ -83,7 +83,7 @@ DRIFT = dict(pose_drift_translation=0.01, pose_drift_rotation=0.02)
 """A random walk of 1 cm and 0.02 degrees per frame and axis on top of the per-frame noise."""
 
 
-NOISE_SEEDS = (1, 2)
+NOISE_SEEDS = (1, 2, 3, 4)
 """The extra noise draws (``SynthConfig.noise_seed``) of ``pose@N`` and ``segmenter+pose@N``."""
 
 
