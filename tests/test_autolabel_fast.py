@@ -276,12 +276,9 @@ def test_projection_search_recovers_a_turned_car_from_several_views():
     assert np.all(np.isfinite(size.numpy()))
 
 
-def test_the_projection_search_needs_its_steps_to_set_the_length_of_cars_seen_end_on():
-    """Cars along the road, seen from behind, longer than the 4 m prior: the length is a slow
-    direction of the projection-only search (it moves with the depth: a short box sits nearer),
-    so 60 steps (``fast``) leave the boxes near the prior's length and 300 bring each nearer
-    (bench/autolabel_robust.md, robust9's round: on the bench's exact data the start's median
-    length error is -0.38 m after 60 steps, -0.00 m after 300)."""
+def _end_on_cars():
+    """Three cars along the road seen from behind, longer than the start's 4 m, and their
+    start; the length is a slow direction of the projection fit for them."""
     base = InitialisationConfig(car_size=(4.0, 1.6, 1.8))
     ground_y = base.camera_height - 0.75
     centres = [[-3.0, ground_y, 12.0], [3.5, ground_y, 18.0], [-2.5, ground_y, 26.0]]
@@ -291,6 +288,16 @@ def test_the_projection_search_needs_its_steps_to_set_the_length_of_cars_seen_en
     aligned_to_view = _views(8)
     masks, valid = _mask_boxes(centres, sizes, yaws, aligned_to_view)
     start = boxes_from_mask_boxes(masks[0], K, _aligned_to_camera(), IMAGE_SIZE, base)
+    return start, masks, valid, aligned_to_view, lengths
+
+
+def test_the_projection_search_needs_its_steps_to_set_the_length_of_cars_seen_end_on():
+    """Cars along the road, seen from behind, longer than the 4 m prior: the length is a slow
+    direction of the projection-only search (it moves with the depth: a short box sits nearer),
+    so 60 steps (``fast``) leave the boxes near the prior's length and 300 bring each nearer
+    (bench/autolabel_robust.md, robust9's round: on the bench's exact data the start's median
+    length error is -0.38 m after 60 steps, -0.00 m after 300)."""
+    start, masks, valid, aligned_to_view, lengths = _end_on_cars()
 
     def length_error(steps: int) -> torch.Tensor:
         config = InitialisationConfig(car_size=(4.0, 1.6, 1.8), search_steps=steps)

@@ -14,10 +14,10 @@ import torch
 
 import box_scene
 from box_scene import one_thread, scene  # noqa: F401  (fixtures)
-from test_autolabel_fast import IMAGE_SIZE, K, LOCATION_RANGE, _aligned_to_camera, _mask_boxes, _views
+from test_autolabel_fast import IMAGE_SIZE, K, LOCATION_RANGE, _end_on_cars
 from vsrd.autolabel.components import size_penalty_of, start_search_losses
 from vsrd.autolabel.config import PRESETS, InitialisationConfig, LossConfig, RobustConfig, fast_preset
-from vsrd.autolabel.initialisation import boxes_from_mask_boxes, fit_yaw_hypotheses, refine_by_projection
+from vsrd.autolabel.initialisation import fit_yaw_hypotheses, refine_by_projection
 from vsrd.autolabel.loop import optimise_target, step_schedule, total_loss
 from vsrd.autolabel.losses import projection_loss_per_instance, size_prior_penalty
 from vsrd.autolabel.robust import robust_projection_loss_per_instance
@@ -62,21 +62,6 @@ def test_total_loss_adds_the_weighted_size_term_only_when_present():
     plain = float(total_loss(terms, config, schedule, rendered=True))
     with_prior = float(total_loss({**terms, "size_prior": torch.tensor(3.0)}, config, schedule, True))
     assert with_prior == pytest.approx(plain + 0.5 * 3.0)
-
-
-def _end_on_cars():
-    """Three cars along the road seen from behind, longer than the start's 4 m, and their
-    start; the length is a slow direction of the projection fit for them."""
-    base = InitialisationConfig(car_size=(4.0, 1.6, 1.8))
-    ground_y = base.camera_height - 0.75
-    centres = [[-3.0, ground_y, 12.0], [3.5, ground_y, 18.0], [-2.5, ground_y, 26.0]]
-    lengths = torch.tensor([4.8, 4.5, 4.7], dtype=torch.float64)
-    sizes = [[float(length), 1.5, 1.8] for length in lengths]
-    yaws = [-math.pi / 2 + 0.05, -math.pi / 2, -math.pi / 2 - 0.05]
-    aligned_to_view = _views(8)
-    masks, valid = _mask_boxes(centres, sizes, yaws, aligned_to_view)
-    start = boxes_from_mask_boxes(masks[0], K, _aligned_to_camera(), IMAGE_SIZE, base)
-    return start, masks, valid, aligned_to_view, lengths
 
 
 def test_the_prior_pulls_the_start_search_towards_its_length():
