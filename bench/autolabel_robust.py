@@ -252,17 +252,13 @@ CONFIGS = {
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         start_cut_bounds=True),
     # Confidence variants on today's robust (static world; the boxes are the same, only the scores differ):
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(
-        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median"),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median": lambda: static_robust_with(**TODAY),
     # robust11: no re-matching in the target view (box n stays on the column it was started from)
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold": lambda: static_robust_with(
-        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median", hold_start_matching=True),
+        **TODAY, hold_start_matching=True),
     # ... and near cars whose own-yaw refit turned by more than 22.5 degrees take it (target 5)
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+hold+turn": lambda: static_robust_with(
-        **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median", hold_start_matching=True, near_yaw_refit_turn=22.5),
+        **TODAY, hold_start_matching=True, near_yaw_refit_turn=22.5),
     # The lead's round of 2026-12-22 on today's robust (static world): a mask box's top and
     # bottom at the image's side border as bounds (+ a weak size prior). Measured and removed:
     # +vis (visible_projection), +strip (cut_edge_anywhere), +occl (nearer_occluder_unknown).
