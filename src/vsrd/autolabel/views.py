@@ -205,8 +205,10 @@ def side_border_cuts(box: tuple[float, float, float, float], image_size: tuple[i
     and lower in the image than what the image shows (the box projection's corners out there
     do); the touching edge itself needs no bound (the projection is clipped there too).
 
-    >>> side_border_cuts((0, 230, 315, 375), (1408, 376)).tolist(), side_border_cuts((5, 230, 315, 375), (1408, 376)).tolist()
-    ([False, True, False, True], [False, False, False, False])
+    >>> side_border_cuts((0, 230, 315, 375), (1408, 376)).tolist()
+    [False, True, False, True]
+    >>> side_border_cuts((5, 230, 315, 375), (1408, 376)).tolist()
+    [False, False, False, False]
     """
     x1, _, x2, _ = box
     touches = x1 <= 0 or x2 >= image_size[0] - 1
