@@ -60,6 +60,7 @@ from vsrd.autolabel.run import (
     target_record_path,
 )
 from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
+from vsrd.autolabel.track_fusion import fuse_sequence_labels
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
@@ -266,6 +267,15 @@ CONFIGS = {
         **TODAY, border_cut_bounds=True),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1": lambda: with_losses(
         static_robust_with(**TODAY, border_cut_bounds=True), size_prior_weight=0.1),
+    # The lead's second round of 2026-12-22: each parked car's boxes fused over its targets
+    # (track_fusion: the medoid box in every frame; confidence its own, or times its agreement).
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse": lambda: static_robust_with(
+        **TODAY, track_fusion="medoid"),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+agree": lambda: static_robust_with(
+        **TODAY, track_fusion="medoid", track_fusion_confidence="agreement"),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1+fuse": lambda: with_losses(
+        static_robust_with(**TODAY, border_cut_bounds=True, track_fusion="medoid"),
+        size_prior_weight=0.1),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+cut0.5": lambda: static_robust_with(
         **FILL_YAW, mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_cut_power=0.5),
@@ -467,6 +477,9 @@ def run_config(
         path = target_record_path(out, sequence.name, target.target_frame)
         if not path.is_file() and label:
             label_target(sequence, target, out, config)
+    if config.robust.track_fusion != "none":  # as ``vsrd autolabel`` does once the plan is labeled
+        fuse_sequence_labels(sequence, out, config.robust.track_fusion_confidence,
+                             config.optim.projection_near)
     seconds = time.perf_counter() - started
     folder = target_record_path(out, sequence.name, 0).parent
     records = [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]

@@ -518,6 +518,15 @@ class RobustConfig:
     confidence_view_reduction: Literal["mean", "median"] = "mean"
     """"view-consistency": how the per-view IoUs of a box are reduced: their mean, or their
     median (a few views that a robust weighting let the box disagree with do not mark it down)."""
+    track_fusion: Literal["none", "medoid"] = "none"
+    """A parked car labeled by several targets: "medoid" gives it, in every frame, the box of
+    the target it agrees with best over all the car's targets (the medoid by bird's-eye-view
+    IoU, each box weighted by the frames its target labels), once the plan is labeled
+    (:mod:`vsrd.autolabel.track_fusion`); "none": each group keeps its own target's boxes (the
+    paper, the released code)."""
+    track_fusion_confidence: Literal["own", "agreement"] = "own"
+    """"medoid": the fused labels' confidence: the medoid box's own, or its own times its
+    agreement (its weighted mean BEV IoU with the car's other boxes)."""
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,8 @@
 """What a labeled target leaves on disk (formats: :mod:`vsrd.autolabel.run`'s docstring).
 
-- :func:`group_labels`: KITTI objects of the boxes in every frame of the target's group.
+- :func:`group_labels`: KITTI objects of the boxes in every frame of the target's group
+  (:func:`group_labels_by_instance`: the same by instance id, for the record's
+  ``label_instance_ids``).
 - :func:`target_record`: the JSON record of a finished target.
 - :func:`write_target`: labels, then the scene state, then the record (the record last: its
   presence marks the target finished), each written atomically.
@@ -35,8 +37,10 @@ def scene_state_path(out: Path, sequence: str, frame: int) -> Path:
     return Path(out) / "targets" / sequence / f"{frame:010d}.pt"
 
 
-def label_path(out: Path, sequence: str, frame: int) -> Path:
-    return Path(out) / "labels" / sequence / f"{frame:010d}.txt"
+def label_path(out: Path, sequence: str, frame: int, folder: str = "labels") -> Path:
+    """A frame's KITTI labels; ``folder`` ``labels_per_target`` holds each target's own labels
+    where the static tracks are fused (:mod:`vsrd.autolabel.track_fusion`)."""
+    return Path(out) / folder / sequence / f"{frame:010d}.txt"
 
 
 def _in_camera(boxes: OptimisedBoxes, aligned_to_view: torch.Tensor) -> tuple[np.ndarray, np.ndarray]:
@@ -51,10 +55,23 @@ def group_labels(
     group_views: TargetViews,
     projection: GroupProjection,
 ) -> dict[int, list[KittiObject]]:
-    """KITTI labels of the boxes in every frame of the group, by frame: static boxes carried
-    there by the poses, moving ones at that frame's time (``projection.centre``); 2D box
-    = the projected box (``projection``, from :func:`~vsrd.autolabel.scoring.project_group`);
-    boxes that do not project into a frame, or lie behind its camera, are left out."""
+    """KITTI labels of the boxes in every frame of the group, by frame (see
+    :func:`group_labels_by_instance`)."""
+    by_instance = group_labels_by_instance(boxes, confidence, group_views, projection)
+    return {frame: list(objects.values()) for frame, objects in by_instance.items()}
+
+
+def group_labels_by_instance(
+    boxes: OptimisedBoxes,
+    confidence: np.ndarray,
+    group_views: TargetViews,
+    projection: GroupProjection,
+) -> dict[int, dict[int, KittiObject]]:
+    """KITTI labels of the boxes in every frame of the group, by frame and instance id (in the
+    boxes' order): static boxes carried there by the poses, moving ones at that frame's time
+    (``projection.centre``); 2D box = the projected box (``projection``, from
+    :func:`~vsrd.autolabel.scoring.project_group`); boxes that do not project into a frame, or
+    lie behind its camera, are left out."""
     labels = {}
     for view, frame in enumerate(group_views.frames):
         if projection.centre is None:
@@ -63,15 +80,15 @@ def group_labels(
             moved, turned = boxes_in_camera(projection.centre[view], projection.yaw[view],
                                             group_views.aligned_to_view[view])
             centre, yaw = moved.numpy(), turned.numpy()
-        objects = []
+        objects = {}
         for box in range(len(boxes.instance_ids)):
             if not bool(projection.valid[view, box]) or centre[box, 2] <= 0:
                 continue
-            objects.append(kitti_object_from_box(
+            objects[int(boxes.instance_ids[box])] = kitti_object_from_box(
                 centre[box], boxes.size[box], float(yaw[box]),
                 tuple(float(v) for v in projection.boxes2d[view, box]),
                 score=float(confidence[box]), type=CAR,
-            ))
+            )
         labels[frame] = objects
     return labels
 
@@ -150,10 +167,12 @@ def write_target(
     boxes: OptimisedBoxes,
     labels: dict[int, list[KittiObject]],
     record: dict,
+    label_folder: str = "labels",
 ) -> None:
-    """Write a target's group labels, its scene state (if any) and, last, its record."""
+    """Write a target's group labels (to ``OUT/<label_folder>``), its scene state (if any)
+    and, last, its record."""
     for frame, objects in labels.items():
-        write_kitti_labels(label_path(out, target.sequence, frame), objects)
+        write_kitti_labels(label_path(out, target.sequence, frame, label_folder), objects)
     if boxes.scene_state is not None:
         save_torch_atomic(boxes.scene_state, scene_state_path(out, target.sequence, target.target_frame))
     write_text_atomic(target_record_path(out, target.sequence, target.target_frame),

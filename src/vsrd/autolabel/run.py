@@ -12,6 +12,10 @@ Outputs under ``out``:
   frame of the target's group, boxes carried there by the poses (moving boxes, with the motion
   model, at that frame's time), 2D
   box = the projected box clipped to the image; boxes that project outside a frame are left out.
+  With ``robust.track_fusion`` these are the fused labels (one box per parked car over all its
+  targets, :mod:`~vsrd.autolabel.track_fusion`), written once the plan is labeled, each
+  target's own labels in ``labels_per_target/`` and the fusion's summary in
+  ``fusion/<sequence>.json``.
 
 Route of one target (:func:`optimise_and_score`, then :func:`~vsrd.autolabel.outputs.write_target`):
 :mod:`~vsrd.autolabel.views` (masks refined once per frame) -> :mod:`~vsrd.autolabel.loop` ->
@@ -35,7 +39,7 @@ import numpy as np
 from vsrd.autolabel.config import AutolabelConfig
 from vsrd.autolabel.loop import OptimisedBoxes, optimise_target
 from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from run)
-    group_labels,
+    group_labels_by_instance,
     label_path,
     scene_state_path,
     target_record,
@@ -46,6 +50,7 @@ from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.pose_correction import with_corrections
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
+from vsrd.autolabel.track_fusion import PER_TARGET_LABELS, fuse_sequence_labels
 from vsrd.autolabel.tracks import relink_sequence
 from vsrd.autolabel.view_confidence import score_view_consistency
 from vsrd.autolabel.views import RefinedMasks, load_views
@@ -126,8 +131,10 @@ def optimise_and_score(
     if config.motion is not None and config.motion.confidence == "ground-contact":
         confidence = ground_contact_confidence(confidence, boxes, projection, group_views,
                                                config.motion)
-    labels = group_labels(boxes, confidence, group_views, projection)
+    by_instance = group_labels_by_instance(boxes, confidence, group_views, projection)
+    labels = {frame: list(objects.values()) for frame, objects in by_instance.items()}
     record = target_record(target, boxes, confidence, group_views, config)
+    record["label_instance_ids"] = {str(frame): list(objects) for frame, objects in by_instance.items()}
     for box, value in zip(record["boxes"], paper_confidence):
         box["confidence_paper"] = float(value)
     return LabeledTarget(boxes, confidence, labels, record)
@@ -143,7 +150,8 @@ def label_target(
 ) -> dict:
     """Optimise one target, write its group's labels, then its record; returns the record."""
     result = optimise_and_score(sequence, target, config, device, on_log)
-    write_target(out, target, result.boxes, result.labels, result.record)
+    folder = "labels" if config.robust.track_fusion == "none" else PER_TARGET_LABELS
+    write_target(out, target, result.boxes, result.labels, result.record, folder)
     return result.record
 
 
@@ -157,6 +165,7 @@ class RunSummary:
     labeled: int = 0
     existing: int = 0
     skipped: list[tuple[int, str]] = field(default_factory=list)
+    fused: bool = False
 
 
 def select_targets(
@@ -239,4 +248,23 @@ def label_sequence(
             frame=target.target_frame, step=record["step"], loss=f"{record['total']:.3f}")
         label_target(sequence, target, out, config, device, on_log=on_log)
         summary.labeled += 1
+    if config.robust.track_fusion != "none":
+        summary.fused = fuse_when_complete(sequence, out, config, shard)
     return summary
+
+
+def fuse_when_complete(sequence: Sequence, out: Path, config: AutolabelConfig,
+                       shard: tuple[int, int]) -> bool:
+    """Fuse the static tracks (:func:`~vsrd.autolabel.track_fusion.fuse_sequence_labels`) when
+    every target of the whole plan (all shards) is finished, or, in a run of one shard, over the
+    targets finished so far (nothing else writes to the folder); returns whether it fused. Two
+    shards finishing together fuse the same records to the same bytes."""
+    planned, _ = plan_targets(sequence, config)
+    done = [t for t in planned if target_record_path(out, sequence.name, t.target_frame).is_file()]
+    if len(done) < len(planned) and shard != (0, 1):
+        log.info("%s: %d of %d targets finished; the labels are fused once the other shards "
+                 "finish (or by rerunning this command then)", sequence.name, len(done), len(planned))
+        return False
+    fuse_sequence_labels(sequence, out, config.robust.track_fusion_confidence,
+                         config.optim.projection_near)
+    return True

@@ -25,7 +25,7 @@ from vsrd.data.sequence import DataError
 
 CONFIG_FILE = "config.json"
 RUN_FILE = "run.json"
-OUTPUT_FOLDERS = ("labels", "targets")
+OUTPUT_FOLDERS = ("labels", "targets", "labels_per_target", "fusion")
 
 
 def _exact_enough_cutoff(value: object) -> bool:

@@ -8,7 +8,8 @@ Shape of the record (written by ``vsrd autolabel``)::
                 "centre_camera", "yaw_camera",
                 optional: "moving", "speed", "heading", "yaw_rate", "track_camera"}],
      "loss_history": [{"step", "total", "projection", "silhouette", "eikonal"}],
-     "steps", "seconds", "preset", "config"}
+     "steps", "seconds", "preset", "config",
+     "label_instance_ids": {"<frame>": [instance ids of that frame's label lines, in order]}}
 
 ``centre`` and ``yaw`` are in the target's gravity-aligned frame, ``centre_camera`` and
 ``yaw_camera`` in the target camera frame (metres, radians). A moving box (motion model) also
@@ -81,6 +82,9 @@ class TargetRecord:
     seconds: float | None = None
     preset: str | None = None
     config: dict[str, Any] = field(default_factory=dict)
+    label_instance_ids: dict[int, list[int]] = field(default_factory=dict)
+    """Per group frame, the instance ids of its label lines in order (records of runs since
+    2026-12-22; empty in older ones)."""
 
     @property
     def mean_confidence(self) -> float | None:
@@ -141,6 +145,8 @@ def _parse_record(path: Path, data: dict[str, Any]) -> TargetRecord:
         seconds=None if data.get("seconds") is None else float(data["seconds"]),
         preset=None if data.get("preset") is None else str(data["preset"]),
         config=dict(data.get("config") or {}),
+        label_instance_ids={int(frame): [int(i) for i in ids]
+                            for frame, ids in (data.get("label_instance_ids") or {}).items()},
     )
 
 
