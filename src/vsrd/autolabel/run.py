@@ -262,8 +262,8 @@ def fuse_when_complete(sequence: Sequence, out: Path, config: AutolabelConfig,
     planned, _ = plan_targets(sequence, config)
     done = [t for t in planned if target_record_path(out, sequence.name, t.target_frame).is_file()]
     if len(done) < len(planned) and shard != (0, 1):
-        log.info("%s: %d of %d targets finished; the labels are fused once the other shards "
-                 "finish (or by rerunning this command then)", sequence.name, len(done), len(planned))
+        log.info("%s: %d of %d targets finished; the shard that finishes last fuses the labels",
+                 sequence.name, len(done), len(planned))
         return False
     fuse_sequence_labels(sequence, out, config.robust.track_fusion_confidence,
                          config.optim.projection_near)

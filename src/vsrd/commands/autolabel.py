@@ -141,9 +141,13 @@ class Autolabel:
                 print(f"vsrd autolabel: error: {error}", file=sys.stderr)
                 raise SystemExit(2) from None
             raise
+        fusion = ""
+        if config.robust.track_fusion != "none":
+            fusion = ("; labels fused over the targets" if summary.fused else
+                      "; labels not fused yet: the shard that finishes last fuses them")
         print(
             f"{sequence.name}: shard {shard[0]}/{shard[1]}: {summary.labeled} targets labeled, "
             f"{summary.existing} already done, {len(summary.skipped)} groups skipped "
-            f"(too few sources); outputs in {self.out}"
+            f"(too few sources); outputs in {self.out}{fusion}"
         )
 
