@@ -127,11 +127,12 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     in ``robust`` since the second night round) too, and the mask pieces, merge bounds and
     any-frame fill (``mask_piece_fraction``, ``merge_overlap``, ``track_fill_any_frame``, in
     ``robust`` since the 2026-12-21 round) and the confidence's mean over views
-    (``confidence_view_reduction``, ``robust``: median since the same round), so the
+    (``confidence_view_reduction``, ``robust``: median since the same round) and the track
+    fusion (``track_fusion``, in ``robust`` since the second 2026-12-22 round), so the
     configurations of the earlier rows keep their meaning."""
     pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0,
               "mask_piece_fraction": 0.0, "merge_overlap": 0.0, "track_fill_any_frame": False,
-              "confidence_view_reduction": "mean", **pieces}
+              "confidence_view_reduction": "mean", "track_fusion": "none", **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 
@@ -273,6 +274,9 @@ CONFIGS = {
         **TODAY, track_fusion="medoid"),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+agree": lambda: static_robust_with(
         **TODAY, track_fusion="medoid", track_fusion_confidence="agreement"),
+    # ... and which car is nearer for a cut edge judged where the two masks meet (cut_order)
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+colcut": lambda: static_robust_with(
+        **TODAY, track_fusion="medoid", cut_order="column-bottom"),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1+fuse": lambda: with_losses(
         static_robust_with(**TODAY, border_cut_bounds=True, track_fusion="medoid"),
         size_prior_weight=0.1),

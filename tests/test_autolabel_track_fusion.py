@@ -167,3 +167,10 @@ def test_without_fusion_labels_go_where_they_always_did(tmp_path):
     assert not summary.fused
     assert not (out / PER_TARGET_LABELS).exists() and not (out / "fusion").exists()
     assert len(read_kitti_labels(label_path(out, scene.SEQUENCE, 9))) == 2
+
+
+def test_robust_fuses_and_the_paper_does_not():
+    from vsrd.autolabel.config import paper_preset, robust_preset
+
+    assert robust_preset().robust.track_fusion == "medoid"
+    assert paper_preset().robust.track_fusion == "none"

@@ -335,6 +335,11 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
+    cut_order: Literal["box-bottom", "column-bottom"] = "box-bottom"
+    """With ``cut_edge_px``, which cars count as nearer: "box-bottom": those whose mask box
+    bottom is lower in the image; "column-bottom": those lower in the image where the two masks
+    meet (:func:`vsrd.autolabel.views.lower_where_they_meet`; a car beside the camera, lowest
+    of all, is hidden at its far end by a car ahead whose front is nearer there)."""
     border_cut_bounds: bool = False
     """The top and bottom edges of a mask box touching the left or right image border are
     bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of
@@ -522,8 +527,8 @@ class RobustConfig:
     """A parked car labeled by several targets: "medoid" gives it, in every frame, the box of
     the target it agrees with best over all the car's targets (the medoid by bird's-eye-view
     IoU, each box weighted by the frames its target labels), once the plan is labeled
-    (:mod:`vsrd.autolabel.track_fusion`); "none": each group keeps its own target's boxes (the
-    paper, the released code)."""
+    (:mod:`vsrd.autolabel.track_fusion`; ``robust``); "none": each group keeps its own target's
+    boxes (the paper, the released code)."""
     track_fusion_confidence: Literal["own", "agreement"] = "own"
     """"medoid": the fused labels' confidence: the medoid box's own, or its own times its
     agreement (its weighted mean BEV IoU with the car's other boxes)."""
@@ -665,7 +670,11 @@ def robust_preset() -> AutolabelConfig:
     the track fill bracketed by any frame (``track_fill_any_frame``; the three together: static
     Easy BEV@0.5 on 18 targets 78.7 -> 91.2 on segmenter + pose, 91.9 -> 100.0 on exact data),
     and the view-consistency confidence's median over views (``confidence_view_reduction``;
-    Spearman >= 0.70 on every noisy data set again, 0.68 -> 0.71 on segmenter + pose).
+    Spearman >= 0.70 on every noisy data set again, 0.68 -> 0.71 on segmenter + pose), and
+    each parked car's boxes fused over the targets that label it (``track_fusion="medoid"``:
+    every frame gets the box its other targets agree with best; whole plans on all 60 frames,
+    static world, five noise draws: segmenter + pose 71.6 -> 86.5, exact 96.8 -> 99.5; pose
+    noise alone 93.6 -> 91.5, one draw 92.4 -> 79.0).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -676,7 +685,7 @@ def robust_preset() -> AutolabelConfig:
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median",
+        confidence_view_reduction="median", track_fusion="medoid",
     ))
 
 
