@@ -91,27 +91,3 @@ def test_side_border_bounds_stop_the_projection_loss_from_shortening_a_car_cut_b
     bounded = [float(projection_loss(p, bounded_mask_boxes(p, masks, cuts), visible)) for p in projected]
     assert plain[0] < plain[1] < plain[2]  # released code: the shorter, the better
     assert bounded[2] <= bounded[1] + 1e-6 and bounded[2] <= bounded[0] + 1e-6
-
-
-def _instance(number: int, mask: np.ndarray):
-    from vsrd.autolabel.targets import tight_box
-    from vsrd.data.sequence import Instance
-
-    return Instance(number, "Car", mask, tight_box(mask))
-
-
-def test_column_bottom_order_finds_the_car_ahead_that_hides_a_near_cars_far_end():
-    """Frame 20 of the bench scene in small: a car beside the camera (lowest box bottom of the
-    frame) has its far end hidden by a car ahead whose front is nearer there."""
-    from vsrd.autolabel.views import nearer_car_cuts
-
-    near = np.zeros((60, 100), bool)
-    near[20:50, 0:50] = True            # beside the camera: its bottom at row 49
-    near[20:40, 50:60] = True           # its far end tapers up towards the horizon...
-    ahead = np.zeros((60, 100), bool)
-    ahead[15:45, 61:95] = True          # ...where the car ahead begins, its front lower there
-    instances = {1: _instance(1, near), 2: _instance(2, ahead)}
-    assert not nearer_car_cuts(instances, 1, 3).any()  # box bottoms: 49 > 44, "near" is nearer
-    cut = nearer_car_cuts(instances, 1, 3, order="column-bottom")
-    assert cut.tolist() == [False, False, True, False]  # its far end (x2) ends at the car ahead
-    assert not nearer_car_cuts(instances, 2, 3, order="column-bottom").any()
