@@ -274,9 +274,8 @@ CONFIGS = {
         **TODAY, track_fusion="medoid"),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+agree": lambda: static_robust_with(
         **TODAY, track_fusion="medoid", track_fusion_confidence="agreement"),
-    # ... and which car is nearer for a cut edge judged where the two masks meet (cut_order)
-    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+colcut": lambda: static_robust_with(
-        **TODAY, track_fusion="medoid", cut_order="column-bottom"),
+    # Measured and removed: +fuse+colcut (cut_order="column-bottom": the nearer car of a cut
+    # edge judged by the lower mask bottom where the two masks meet, not by the box bottoms).
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1+fuse": lambda: with_losses(
         static_robust_with(**TODAY, border_cut_bounds=True, track_fusion="medoid"),
         size_prior_weight=0.1),

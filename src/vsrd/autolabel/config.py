@@ -335,11 +335,6 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
-    cut_order: Literal["box-bottom", "column-bottom"] = "box-bottom"
-    """With ``cut_edge_px``, which cars count as nearer: "box-bottom": those whose mask box
-    bottom is lower in the image; "column-bottom": those lower in the image where the two masks
-    meet (:func:`vsrd.autolabel.views.lower_where_they_meet`; a car beside the camera, lowest
-    of all, is hidden at its far end by a car ahead whose front is nearer there)."""
     border_cut_bounds: bool = False
     """The top and bottom edges of a mask box touching the left or right image border are
     bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of

@@ -143,7 +143,6 @@ def load_views(
     fill_under_body: bool = False,
     cut_edge_px: int = 0,
     border_cut_bounds: bool = False,
-    cut_order: str = "box-bottom",
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
 
@@ -159,7 +158,6 @@ def load_views(
             many pixels (``mask_edge_cuts``; any refined car of the frame can occlude).
         border_cut_bounds: a mask box touching the left or right image border also has its top
             and bottom edges cut (:func:`side_border_cuts`), whatever ``cut_edge_px``.
-        cut_order: which cars are nearer, for ``cut_edge_px`` (:func:`nearer_car_cuts`).
     """
     masks = masks if masks is not None else RefinedMasks(sequence, config.class_name)
     target_pose = checked_pose(sequence, target.target_frame)
@@ -178,8 +176,7 @@ def load_views(
             if instance_id in instances:
                 boxes[view, column] = instances[instance_id].box2d
                 if cut_edge_px > 0:
-                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px,
-                                                         cut_order)
+                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px)
                 if border_cut_bounds:
                     cuts[view, column] |= side_border_cuts(instances[instance_id].box2d,
                                                            sequence.image_size)
@@ -218,46 +215,12 @@ def side_border_cuts(box: tuple[float, float, float, float], image_size: tuple[i
     return np.array([False, touches, False, touches])
 
 
-def nearer_car_cuts(instances: dict[int, Instance], instance_id: int, reach_px: int,
-                    order: str = "box-bottom") -> np.ndarray:
-    """(4,) bool: the edges of ``instance_id``'s mask box cut by the masks of the frame's nearer
-    cars: ``order`` "box-bottom": the cars whose box bottom is lower in the image (nearer on a
-    flat road); "column-bottom": the cars lower where the two masks meet
-    (:func:`lower_where_they_meet`: a car beside the camera has the lowest box bottom of the
-    frame yet can be hidden at its far end by a car whose front is nearer there)."""
+def nearer_car_cuts(instances: dict[int, Instance], instance_id: int, reach_px: int) -> np.ndarray:
+    """(4,) bool: the edges of ``instance_id``'s mask box cut by the masks of the frame's other
+    cars whose box bottom is lower in the image (nearer on a flat road)."""
     own = instances[instance_id]
-    if order == "column-bottom":
-        occluders = [other.mask for i, other in instances.items()
-                     if i != instance_id and lower_where_they_meet(other.mask, own.mask, reach_px)]
-    else:
-        occluders = [other.mask for i, other in instances.items()
-                     if i != instance_id and other.box2d[3] > own.box2d[3]]
+    occluders = [other.mask for i, other in instances.items()
+                 if i != instance_id and other.box2d[3] > own.box2d[3]]
     if not occluders:
         return np.zeros(4, dtype=bool)
     return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px)
-
-
-def lower_where_they_meet(mask: np.ndarray, other: np.ndarray, reach_px: int) -> bool:
-    """Whether ``mask`` reaches lower in the image than ``other`` in the columns where the two
-    meet: each one's lowest pixel over its columns within ``reach_px`` of a column of the other
-    (on a flat road, of two ground contacts in one image column the lower is nearer).
-
-    >>> near = np.zeros((10, 12), bool); near[3:9, 6:12] = True   # its front at columns 6..
-    >>> far = np.zeros((10, 12), bool); far[2:7, 0:6] = True      # ends where the near one starts
-    >>> lower_where_they_meet(near, far, 2), lower_where_they_meet(far, near, 2)
-    (True, False)
-    >>> far[2:9, 0:2] = True                                      # its lowest point far away
-    >>> lower_where_they_meet(near, far, 2)
-    True
-    """
-    columns, other_columns = mask.any(axis=0), other.any(axis=0)
-    if not columns.any() or not other_columns.any():
-        return False
-    kernel = np.ones(2 * reach_px + 1)
-    near_other = np.convolve(other_columns, kernel, mode="same") > 0
-    near_mask = np.convolve(columns, kernel, mode="same") > 0
-    mine, theirs = columns & near_other, other_columns & near_mask
-    if not mine.any() or not theirs.any():
-        return False
-    lowest = lambda m, cols: int((m.shape[0] - 1 - np.argmax(m[::-1, cols], axis=0)).max())  # noqa: E731
-    return lowest(mask, mine) > lowest(other, theirs)
