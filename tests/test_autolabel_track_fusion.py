@@ -174,3 +174,16 @@ def test_robust_fuses_and_the_paper_does_not():
 
     assert robust_preset().robust.track_fusion == "medoid"
     assert paper_preset().robust.track_fusion == "none"
+
+
+def test_a_record_from_before_fusion_is_refused_by_name(sequence, tmp_path):
+    from vsrd.data.sequence import DataError
+
+    out = tmp_path / "out"
+    _write_records(out, sequence)
+    path = target_record_path(out, sequence.name, 9)
+    record = json.loads(path.read_text())
+    del record["label_instance_ids"]
+    path.write_text(json.dumps(record))
+    with pytest.raises(DataError, match="0000000009.json.*label_instance_ids"):
+        fuse_sequence_labels(sequence, out)

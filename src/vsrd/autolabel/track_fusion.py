@@ -36,10 +36,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vsrd.autolabel.outputs import label_path, target_record_path
 from vsrd.conventions import CAR
-from vsrd.data.kitti_labels import KittiObject, kitti_object_from_box, read_kitti_labels, write_kitti_labels
-from vsrd.data.kitti_labels import write_text_atomic
-from vsrd.data.sequence import Sequence
+from vsrd.data.kitti_labels import (
+    KittiObject,
+    kitti_object_from_box,
+    read_kitti_labels,
+    write_kitti_labels,
+    write_text_atomic,
+)
+from vsrd.data.sequence import DataError, Sequence
 from vsrd.geometry import boxes_in_camera, project_boxes
 from vsrd.iou import bev_iou
 from vsrd.report.records import TargetRecord, read_target_record
@@ -203,12 +209,15 @@ def carried_label(fused: FusedBox, owner: TargetRecord, sequence: Sequence, fram
 def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own", near: float = 0.1) -> dict:
     """Fuse the labeled targets of ``sequence`` in ``out``: read every target record and its
     own labels (``OUT/labels_per_target``), write ``OUT/labels`` for every group frame and the
-    summary ``OUT/fusion/<sequence>.json``; returns the summary."""
-    from vsrd.autolabel.outputs import label_path, target_record_path
-
+    summary ``OUT/fusion/<sequence>.json``; returns the summary. Raises :class:`DataError` for
+    a record written before fusion existed (no ``label_instance_ids``)."""
     out = Path(out)
     folder = target_record_path(out, sequence.name, 0).parent
     records = [read_target_record(path) for path in sorted(folder.glob("*.json"))]
+    for record in records:
+        if record.boxes and not record.label_instance_ids:
+            raise DataError(f"{record.path}: a record without label_instance_ids (written before "
+                            "track fusion); relabel this folder with --overwrite")
     fused = fuse_boxes(records, sequence)
     by_frame = {record.target_frame: record for record in records}
     for record in records:
