@@ -58,6 +58,7 @@ from vsrd.autolabel.run import (
     relinked,
     select_targets,
     target_record_path,
+    targets_of,
 )
 from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
 from vsrd.autolabel.track_fusion import fuse_sequence_labels
@@ -272,6 +273,8 @@ CONFIGS = {
     # (track_fusion: the medoid box in every frame; confidence its own, or times its agreement).
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse": lambda: static_robust_with(
         **TODAY, track_fusion="medoid"),
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+minsrc8": lambda: static_robust_with(
+        **TODAY, track_fusion="medoid", min_sources=8),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+agree": lambda: static_robust_with(
         **TODAY, track_fusion="medoid", track_fusion_confidence="agreement"),
     # Measured and removed: +fuse+colcut (cut_order="column-bottom": the nearer car of a cut
@@ -466,14 +469,7 @@ def run_config(
     else:
         if relinked(sequence, config) is not sequence:  # the ids its plan reads (repaired tracks)
             ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
-        planned, skipped = find_targets(ids, config.targets, sequence.name,
-                                        min_track_frames=config.robust.min_track_frames,
-                                        max_mask_gap=config.robust.max_mask_gap,
-                                        track_fill_window=config.robust.track_fill_window,
-                                        track_fill_min_views=config.robust.track_fill_min_views,
-                                        track_fill_any_frame=config.robust.track_fill_any_frame,
-                                        few_view_min_sources=config.robust.few_view_min_sources,
-                                        few_view_max_extra=config.robust.few_view_max_extra)
+        planned, skipped = targets_of(ids, config, sequence.name)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
     for target in targets:
@@ -593,7 +589,8 @@ def main() -> None:
                 relinked(sequence, config), fast_preset().targets)  # the ids its plan reads
             planned, _ = find_targets(ids_read, fast_preset().targets, sequence.name,
                                       min_track_frames=robust.min_track_frames,
-                                      max_mask_gap=robust.max_mask_gap)
+                                      max_mask_gap=robust.max_mask_gap,
+                                      min_sources=robust.min_sources)
             truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {

@@ -100,6 +100,19 @@ def test_find_targets_needs_enough_sources():
     assert skipped[0].target_frame == 32 and "4 co-visible" in skipped[0].reason
 
 
+def test_min_sources_labels_a_group_a_few_frames_short(caplog):
+    ids = {frame: (7,) for frame in range(30)}
+    ids.update({frame: (7, 8) for frame in range(30, 35)})
+    strict = TargetConfig(num_sources=16, covisibility=1.0)  # group 30..34: 4 co-visible frames
+    with caplog.at_level("WARNING", logger="vsrd.autolabel.targets"):
+        targets, skipped = find_targets(ids, strict, "seq", min_sources=4)
+    assert [t.target_frame for t in targets] == [14, 32] and skipped == []
+    assert targets[1].source_frames == (30, 31, 33, 34)  # every co-visible frame
+    assert "only 4 co-visible source frames" in caplog.text and "min_sources=4" in caplog.text
+    targets, skipped = find_targets(ids, strict, "seq", min_sources=5)  # one short of 5
+    assert [t.target_frame for t in targets] == [14] and "(need 5)" in skipped[0].reason
+
+
 def _spurious_id_frames():
     """Cars 7 and 8 in frames 0..29; a one-frame false positive 99 in frame 12."""
     ids = {frame: (7, 8) for frame in range(30)}

@@ -437,6 +437,11 @@ class RobustConfig:
     evenly)."""
     few_view_max_extra: int = 4
     """...the most extra source frames per target."""
+    min_sources: int = 0
+    """A group whose co-visibility window holds fewer than ``targets.num_sources`` frames but at
+    least this many is labeled from all of them instead of skipped (logged at WARNING; with
+    segmenter noise the groups cut finer, and one near the start or end of a sequence can fall
+    a frame short, losing its labels). 0 = off (released code: the group is skipped)."""
     start_cut_bounds: bool = False
     """The mask start's projection-only search (and the near cars' yaw hypotheses) reads the
     mask box edges cut by a nearer car (``cut_edge_px``) as bounds, as the loop does

@@ -206,16 +206,24 @@ def plan_targets(
 ) -> tuple[list[Target], list[tuple[int, str]]]:
     """This shard's targets (see :func:`select_targets`) and the groups skipped."""
     ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
-    targets, skipped = find_targets(ids, config.targets, sequence.name,
-                                    min_track_frames=config.robust.min_track_frames,
-                                    max_mask_gap=config.robust.max_mask_gap,
-                                    track_fill_window=config.robust.track_fill_window,
-                                    track_fill_min_views=config.robust.track_fill_min_views,
-                                    track_fill_any_frame=config.robust.track_fill_any_frame,
-                                    few_view_min_sources=config.robust.few_view_min_sources,
-                                    few_view_max_extra=config.robust.few_view_max_extra)
+    targets, skipped = targets_of(ids, config, sequence.name)
     mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
+
+
+def targets_of(ids: dict[int, tuple[int, ...]], config: AutolabelConfig, sequence_name: str):
+    """Every target of a sequence's visible ids under ``config`` (its target rules and the
+    robust planning pieces), and the groups skipped (:func:`~vsrd.autolabel.targets.find_targets`)."""
+    robust = config.robust
+    return find_targets(ids, config.targets, sequence_name,
+                        min_track_frames=robust.min_track_frames,
+                        max_mask_gap=robust.max_mask_gap,
+                        track_fill_window=robust.track_fill_window,
+                        track_fill_min_views=robust.track_fill_min_views,
+                        track_fill_any_frame=robust.track_fill_any_frame,
+                        few_view_min_sources=robust.few_view_min_sources,
+                        few_view_max_extra=robust.few_view_max_extra,
+                        min_sources=robust.min_sources)
 
 
 def label_sequence(

@@ -396,6 +396,7 @@ def find_targets(
     track_fill_any_frame: bool = False,
     few_view_min_sources: int = 0,
     few_view_max_extra: int = 4,
+    min_sources: int = 0,
 ) -> tuple[list[Target], list[SkippedTarget]]:
     """All targets of a sequence and the groups skipped for lack of sources.
 
@@ -416,6 +417,9 @@ def find_targets(
             than that many sources get extra source frames of the co-visibility window
             (:func:`few_view_sources`, at most ``few_view_max_extra`` per target), logged at
             INFO; 0 (the released code) adds none.
+        min_sources: > 0: a group whose co-visibility window has fewer than
+            ``config.num_sources`` frames but at least this many is labeled from all of them
+            (logged at WARNING) instead of skipped; 0 (the released code): skipped.
     """
     original = ids_by_frame
     ids_by_frame, dropped = drop_short_tracks(ids_by_frame, min_track_frames)
@@ -441,14 +445,19 @@ def find_targets(
         target_frame = pick_target(group, key, visible)
         missing = sorted(set(key) - set(visible[target_frame]))
         window = covisibility_window(ids_by_frame, target_frame, config.covisibility)
-        if len(window) < config.num_sources:
+        need = config.num_sources if min_sources <= 0 else min(min_sources, config.num_sources)
+        if len(window) < need:
             skipped.append(SkippedTarget(
                 target_frame,
-                f"only {len(window)} co-visible source frames (need {config.num_sources})",
+                f"only {len(window)} co-visible source frames (need {need})",
             ))
             continue
+        if len(window) < config.num_sources:
+            log.warning("%s: target %d: only %d co-visible source frames (num_sources=%d): "
+                        "labeled from all of them (min_sources=%d)", sequence_name, target_frame,
+                        len(window), config.num_sources, min_sources)
         short = {i for frame in group for i in original[frame]} & set(dropped)
-        sources = tuple(spread_evenly(window, config.num_sources))
+        sources = tuple(spread_evenly(window, min(config.num_sources, len(window))))
         filled = track_fill_ids(visible, target_frame, sources, track_fill_window,
                                 track_fill_min_views, track_fill_any_frame)
         if set(missing) - set(filled):
