@@ -129,11 +129,12 @@ def static_robust_with(**pieces) -> AutolabelConfig:
     any-frame fill (``mask_piece_fraction``, ``merge_overlap``, ``track_fill_any_frame``, in
     ``robust`` since the 2026-12-21 round) and the confidence's mean over views
     (``confidence_view_reduction``, ``robust``: median since the same round) and the track
-    fusion (``track_fusion``, in ``robust`` since the second 2026-12-22 round), so the
-    configurations of the earlier rows keep their meaning."""
+    fusion and the short groups labeled (``track_fusion``, ``min_sources``, in ``robust`` since
+    the second 2026-12-22 round), so the configurations of the earlier rows keep their meaning."""
     pieces = {"cut_edge_px": 0, "track_fill_window": 0, "near_yaw_hypotheses": 0,
               "mask_piece_fraction": 0.0, "merge_overlap": 0.0, "track_fill_any_frame": False,
-              "confidence_view_reduction": "mean", "track_fusion": "none", **pieces}
+              "confidence_view_reduction": "mean", "track_fusion": "none", "min_sources": 0,
+              **pieces}
     config = robust_preset().with_motion(False)
     return dataclasses.replace(config, robust=dataclasses.replace(config.robust, **pieces))
 

@@ -174,6 +174,7 @@ def test_robust_fuses_and_the_paper_does_not():
 
     assert robust_preset().robust.track_fusion == "medoid"
     assert paper_preset().robust.track_fusion == "none"
+    assert robust_preset().robust.min_sources == 8 and paper_preset().robust.min_sources == 0
 
 
 def test_a_record_from_before_fusion_is_refused_by_name(sequence, tmp_path):

@@ -441,7 +441,8 @@ class RobustConfig:
     """A group whose co-visibility window holds fewer than ``targets.num_sources`` frames but at
     least this many is labeled from all of them instead of skipped (logged at WARNING; with
     segmenter noise the groups cut finer, and one near the start or end of a sequence can fall
-    a frame short, losing its labels). 0 = off (released code: the group is skipped)."""
+    a frame short, losing its labels; ``robust``: 8). 0 = off (released code: the group is
+    skipped)."""
     start_cut_bounds: bool = False
     """The mask start's projection-only search (and the near cars' yaw hypotheses) reads the
     mask box edges cut by a nearer car (``cut_edge_px``) as bounds, as the loop does
@@ -674,7 +675,9 @@ def robust_preset() -> AutolabelConfig:
     each parked car's boxes fused over the targets that label it (``track_fusion="medoid"``:
     every frame gets the box its other targets agree with best; whole plans on all 60 frames,
     static world, five noise draws: segmenter + pose 71.6 -> 86.5, exact 96.8 -> 99.5; pose
-    noise alone 93.6 -> 91.5, one draw 92.4 -> 79.0).
+    noise alone 93.6 -> 91.5, one draw 92.4 -> 79.0), and a group whose co-visibility window
+    is a few frames short of ``num_sources`` labeled from at least 8 (``min_sources=8``: no
+    group skipped on the bench; segmenter + pose seed 0 / draw 3 94.8 / 69.3 -> 97.3 / 71.4).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -685,7 +688,7 @@ def robust_preset() -> AutolabelConfig:
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median", track_fusion="medoid",
+        confidence_view_reduction="median", track_fusion="medoid", min_sources=8,
     ))
 
 
