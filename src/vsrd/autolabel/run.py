@@ -49,7 +49,13 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
 from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.pose_correction import with_corrections
 from vsrd.autolabel.scoring import project_group, score_boxes
-from vsrd.autolabel.targets import Target, find_targets, spread_evenly, visible_ids_by_frame
+from vsrd.autolabel.targets import (
+    SkippedTarget,
+    Target,
+    find_targets,
+    spread_evenly,
+    visible_ids_by_frame,
+)
 from vsrd.autolabel.track_fusion import PER_TARGET_LABELS, fuse_sequence_labels
 from vsrd.autolabel.tracks import relink_sequence
 from vsrd.autolabel.view_confidence import score_view_consistency
@@ -159,7 +165,8 @@ def label_target(
 class RunSummary:
     """What a run did. ``targets``: this shard's targets; ``labeled``: newly finished;
     ``existing``: skipped as already finished; ``skipped``: (frame, reason) of groups without
-    enough sources (whole sequence, not only this shard)."""
+    enough sources (whole sequence, not only this shard); ``fused``: whether this run fused the
+    labels (``robust.track_fusion``)."""
 
     targets: int = 0
     labeled: int = 0
@@ -211,7 +218,9 @@ def plan_targets(
     return mine, [(s.target_frame, s.reason) for s in skipped]
 
 
-def targets_of(ids: dict[int, tuple[int, ...]], config: AutolabelConfig, sequence_name: str):
+def targets_of(
+    ids: dict[int, tuple[int, ...]], config: AutolabelConfig, sequence_name: str
+) -> tuple[list[Target], list[SkippedTarget]]:
     """Every target of a sequence's visible ids under ``config`` (its target rules and the
     robust planning pieces), and the groups skipped (:func:`~vsrd.autolabel.targets.find_targets`)."""
     robust = config.robust
