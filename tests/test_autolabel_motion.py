@@ -295,28 +295,3 @@ def test_parked_cars_stay_parked_on_a_static_scene(scene, loop):  # noqa: F811
     result = optimise_target(views, config)
     assert result.moving is not None and not result.moving.any()
     assert (result.speed == 0).all() and (result.yaw_rate == 0).all()
-
-
-def test_view_consistency_of_a_moving_box_is_scored_where_it_is_at_each_view_time():
-    """The view-consistency confidence (``fast``, ``robust``) of a moving box compares each
-    view's mask with the box at that view's time, as its labels place it: a car the masks
-    follow is not marked down for having moved."""
-    import dataclasses
-
-    from vsrd.autolabel.config import AutolabelConfig
-    from vsrd.autolabel.run import boxes_at_view_times
-    from vsrd.autolabel.scoring import project_group
-    from vsrd.autolabel.view_confidence import score_view_consistency
-
-    boxes = _optimised(moving=True)
-    views = _group_views(torch.tensor([-0.1, 0.0, 0.1]))
-    views = dataclasses.replace(views, mask_boxes=project_group(boxes, views, 0.1).boxes2d.float())
-    centre, yaw = boxes_at_view_times(boxes, views)
-    assert centre.shape == (3, 2, 3) and yaw.shape == (3, 2)
-    config = AutolabelConfig()
-    moving = score_view_consistency(centre, boxes.size, yaw, (1, 2), views, config)
-    still = score_view_consistency(boxes.centre, boxes.size, boxes.yaw, (1, 2), views, config)
-    assert moving[0] > 0.99 and still[0] < 0.9
-    assert moving[1] == pytest.approx(still[1])  # the parked box is where it was
-    parked = _optimised(moving=False)
-    assert boxes_at_view_times(parked, views)[0] is parked.centre

@@ -46,7 +46,6 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
     target_record_path,
     write_target,
 )
-from vsrd.autolabel.motion import poses_at_times
 from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.pose_correction import with_corrections
 from vsrd.autolabel.scoring import project_group, score_boxes
@@ -60,7 +59,7 @@ from vsrd.autolabel.targets import (
 from vsrd.autolabel.track_fusion import PER_TARGET_LABELS, fuse_sequence_labels
 from vsrd.autolabel.tracks import relink_sequence
 from vsrd.autolabel.view_confidence import score_view_consistency
-from vsrd.autolabel.views import RefinedMasks, TargetViews, load_views
+from vsrd.autolabel.views import RefinedMasks, load_views
 from vsrd.data.kitti_labels import KittiObject, write_text_atomic
 from vsrd.data.sequence import DataError, Sequence
 
@@ -133,9 +132,8 @@ def optimise_and_score(
                                border_cut_bounds=config.robust.border_cut_bounds
                                and config.robust.confidence_cut_edges)
         all_views = with_corrections(all_views, corrections)
-        centre, yaw = boxes_at_view_times(boxes, all_views)
-        confidence = score_view_consistency(centre, boxes.size, yaw, boxes.instance_ids,
-                                            all_views, config)
+        confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
+                                            boxes.instance_ids, all_views, config)
     if config.motion is not None and config.motion.confidence == "ground-contact":
         confidence = ground_contact_confidence(confidence, boxes, projection, group_views,
                                                config.motion)
@@ -146,18 +144,6 @@ def optimise_and_score(
     for box, value in zip(record["boxes"], paper_confidence):
         box["confidence_paper"] = float(value)
     return LabeledTarget(boxes, confidence, labels, record)
-
-
-def boxes_at_view_times(boxes: OptimisedBoxes, views: TargetViews) -> tuple[np.ndarray, np.ndarray]:
-    """The boxes where each of ``views`` sees them: with moving boxes (motion model) per-view
-    centres (V, N, 3) and yaws (V, N) at each view's time, as the labels and the paper
-    confidence place them (:func:`~vsrd.autolabel.scoring.project_group`); else the static
-    centres (N, 3) and yaws (N,). Aligned frame."""
-    if boxes.moving is None or not bool(np.any(boxes.moving)) or views.timestamps is None:
-        return boxes.centre, boxes.yaw
-    centre, yaw = poses_at_times(boxes.centre, boxes.yaw, boxes.speed, boxes.yaw_rate,
-                                 views.timestamps.cpu())
-    return centre.numpy(), yaw.numpy()
 
 
 def label_target(

@@ -82,8 +82,7 @@ def score_view_consistency(
     config: AutolabelConfig,
 ) -> np.ndarray:
     """:func:`view_consistency_confidence` of optimised boxes (aligned frame; box ``n`` belongs
-    to ``instance_ids[n]``; ``centre`` (N, 3) and ``yaw`` (N,), or per view (V, N, 3) and (V, N)
-    where boxes move) over ``views`` (e.g. the target's optimisation and group frames),
+    to ``instance_ids[n]``) over ``views`` (e.g. the target's optimisation and group frames),
     projected as the loop projects them for the masks
     (:func:`vsrd.autolabel.robust.project_mask_boxes`); with ``views.mask_edge_cuts`` a cut edge
     is compared as the loss compares it, a bound (:func:`vsrd.autolabel.robust.bounded_mask_boxes`:
