@@ -60,7 +60,7 @@ from vsrd.autolabel.run import (
     target_record_path,
     targets_of,
 )
-from vsrd.autolabel.targets import find_targets, visible_ids_by_frame
+from vsrd.autolabel.targets import visible_ids_by_frame
 from vsrd.autolabel.track_fusion import fuse_sequence_labels
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
@@ -585,13 +585,9 @@ def main() -> None:
             if not frames:
                 print(f"{data} {name}: no target finished yet", flush=True)
                 continue
-            robust = config.robust
             ids_read = all_ids if relinked(sequence, config) is sequence else visible_ids_by_frame(
                 relinked(sequence, config), fast_preset().targets)  # the ids its plan reads
-            planned, _ = find_targets(ids_read, fast_preset().targets, sequence.name,
-                                      min_track_frames=robust.min_track_frames,
-                                      max_mask_gap=robust.max_mask_gap,
-                                      min_sources=robust.min_sources)
+            planned, _ = targets_of(ids_read, config, sequence.name)
             truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])
             entry[name] = {

@@ -250,7 +250,8 @@ def label_sequence(
 
     out = Path(out)
     write_text_atomic(out / "config.json", json.dumps(config.to_dict(), indent=1))
-    targets, skipped = plan_targets(sequence, config, shard, max_targets, spread)
+    plan, skipped = plan_targets(sequence, config)
+    targets = select_targets(plan, shard, max_targets, spread)
     for frame, reason in skipped:
         log.warning("%s: skipping target frame %d (its group gets no labels): %s",
                     sequence.name, frame, reason)
@@ -266,17 +267,16 @@ def label_sequence(
         label_target(sequence, target, out, config, device, on_log=on_log)
         summary.labeled += 1
     if config.robust.track_fusion != "none":
-        summary.fused = fuse_when_complete(sequence, out, config, shard)
+        summary.fused = fuse_when_complete(sequence, out, config, shard, plan)
     return summary
 
 
 def fuse_when_complete(sequence: Sequence, out: Path, config: AutolabelConfig,
-                       shard: tuple[int, int]) -> bool:
+                       shard: tuple[int, int], planned: list[Target]) -> bool:
     """Fuse the static tracks (:func:`~vsrd.autolabel.track_fusion.fuse_sequence_labels`) when
-    every target of the whole plan (all shards) is finished, or, in a run of one shard, over the
-    targets finished so far (nothing else writes to the folder); returns whether it fused. Two
-    shards finishing together fuse the same records to the same bytes."""
-    planned, _ = plan_targets(sequence, config)
+    every target of the whole plan (``planned``, all shards) is finished, or, in a run of one
+    shard, over the targets finished so far (nothing else writes to the folder); returns whether
+    it fused. Two shards finishing together fuse the same records to the same bytes."""
     done = [t for t in planned if target_record_path(out, sequence.name, t.target_frame).is_file()]
     if len(done) < len(planned) and shard != (0, 1):
         log.info("%s: %d of %d targets finished; the shard that finishes last fuses the labels",
