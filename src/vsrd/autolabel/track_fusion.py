@@ -112,10 +112,11 @@ def static_boxes_by_instance(records: list[TargetRecord], sequence: Sequence) ->
     by_instance: dict[int, list[TrackBox]] = {}
     for record in sorted(records, key=lambda r: r.target_frame):
         to_world = aligned_to_world(record, sequence)
+        to_own_aligned = np.linalg.inv(to_world)
         for box in record.boxes:
             if box.moving:
                 continue
-            world_to_reference = reference.setdefault(box.instance_id, np.linalg.inv(to_world))
+            world_to_reference = reference.setdefault(box.instance_id, to_own_aligned)
             centre, yaw = boxes_in_camera(torch.from_numpy(box.centre[None]), torch.tensor([box.yaw]),
                                           torch.from_numpy(world_to_reference @ to_world))
             by_instance.setdefault(box.instance_id, []).append(TrackBox(
