@@ -52,6 +52,7 @@ from vsrd.autolabel.config import (
     robust_preset,
 )
 from vsrd.autolabel.run import (
+    fuse_labels,
     label_path,
     label_target,
     plan_targets,
@@ -61,7 +62,6 @@ from vsrd.autolabel.run import (
     targets_of,
 )
 from vsrd.autolabel.targets import visible_ids_by_frame
-from vsrd.autolabel.track_fusion import fuse_sequence_labels
 from vsrd.calibration import calibration_summary, match_labels
 from vsrd.data.export_gt import frame_ground_truth, read_true_poses
 from vsrd.data.kitti360 import read_kitti360, read_kitti360_ground_truth
@@ -278,6 +278,10 @@ CONFIGS = {
         **TODAY, track_fusion="medoid", min_sources=8),
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+agree": lambda: static_robust_with(
         **TODAY, track_fusion="medoid", track_fusion_confidence="agreement"),
+    # The lead's round of 2026-12-22 afternoon: the fused box chosen by its agreement times its
+    # fit to the car's masks over the whole track (track_fusion="medoid-masks", now in robust).
+    "new-static+ids+cut+fill+yaw+pieces+merge+any+median+fuse+minsrc8+masks": lambda: static_robust_with(
+        **TODAY, track_fusion="medoid-masks", min_sources=8),
     # Measured and removed: +fuse+colcut (cut_order="column-bottom": the nearer car of a cut
     # edge judged by the lower mask bottom where the two masks meet, not by the box bottoms).
     "new-static+ids+cut+fill+yaw+pieces+merge+any+median+border+prior0.1+fuse": lambda: with_losses(
@@ -478,8 +482,7 @@ def run_config(
         if not path.is_file() and label:
             label_target(sequence, target, out, config)
     if config.robust.track_fusion != "none":  # as ``vsrd autolabel`` does once the plan is labeled
-        fuse_sequence_labels(sequence, out, config.robust.track_fusion_confidence,
-                             config.optim.projection_near)
+        fuse_labels(sequence, out, config)
     seconds = time.perf_counter() - started
     folder = target_record_path(out, sequence.name, 0).parent
     records = [json.loads(path.read_text()) for path in sorted(folder.glob("*.json"))]

@@ -8,7 +8,8 @@ This copies a finished base run's records and labels into the ``+fuse`` folder (
 track fusion did not write: each label line is the record box whose bottom-face centre,
 carried into that frame by the poses, it holds (static world only; a line matching no box
 within 1 mm is an error). Then ``autolabel_robust.py --configs ...+fuse`` labels nothing,
-fuses and evaluates.
+fuses and evaluates. A base run that is fused already (``labels_per_target/`` present: another
+fusion, e.g. ``+fuse+minsrc8`` for ``+fuse+minsrc8+masks``) is copied as it is.
 
     python bench/autolabel_robust_seed_fusion.py --work /tmp/robust10/w --data pose@1 \\
         --base new-static+ids+cut+fill+yaw+pieces+merge+any+median
@@ -68,6 +69,11 @@ def main() -> None:
         if not records:
             raise SystemExit(f"{base}: no finished target")
         shutil.rmtree(fused, ignore_errors=True)
+        if (base / PER_TARGET_LABELS).is_dir():  # a fused base: its per-target outputs as they are
+            shutil.copytree(base / PER_TARGET_LABELS, fused / PER_TARGET_LABELS)
+            shutil.copytree(base / "targets", fused / "targets")
+            print(f"{data}: {len(records)} targets of {base.name} -> {fused.name}", flush=True)
+            continue
         shutil.copytree(base / "labels", fused / PER_TARGET_LABELS)
         (fused / "targets" / sequence.name).mkdir(parents=True)
         for path in records:

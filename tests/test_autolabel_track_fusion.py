@@ -40,14 +40,15 @@ def _true_box(car, frame):
     return scene.car_in_camera(car, frame)
 
 
-def _write_records(out, sequence, shifted=9, moving_at=None):
-    """Three targets' records and own labels: car 26003 right in two targets and 2.5 m too deep
-    in target ``shifted``; car 26008 right everywhere, flagged moving in target ``moving_at``."""
+def _write_records(out, sequence, shifted=(9,), moving_at=None):
+    """Three targets' records and own labels: car 26003 2.5 m too deep in the targets
+    ``shifted`` and right in the others; car 26008 right everywhere, flagged moving in target
+    ``moving_at``."""
     for target, group in GROUPS.items():
         boxes, per_frame = [], {}
         for car in scene.CARS:
             centre, size, yaw = _true_box(car, target)
-            if car[0] == 3 and target == shifted:
+            if car[0] == 3 and target in shifted:
                 centre = centre + np.array([0.0, 0.0, 2.5])
             boxes.append({"instance_id": 26000 + car[0], "centre": centre.tolist(),
                           "size_lhw": size.tolist(), "yaw": yaw, "confidence": 0.5 + car[0] / 100,
@@ -172,7 +173,7 @@ def test_without_fusion_labels_go_where_they_always_did(tmp_path):
 def test_robust_fuses_and_the_paper_does_not():
     from vsrd.autolabel.config import paper_preset, robust_preset
 
-    assert robust_preset().robust.track_fusion == "medoid"
+    assert robust_preset().robust.track_fusion == "medoid-masks"
     assert paper_preset().robust.track_fusion == "none"
     assert robust_preset().robust.min_sources == 8 and paper_preset().robust.min_sources == 0
 
@@ -188,3 +189,40 @@ def test_a_record_from_before_fusion_is_refused_by_name(sequence, tmp_path):
     path.write_text(json.dumps(record))
     with pytest.raises(DataError, match="0000000009.json.*label_instance_ids"):
         fuse_sequence_labels(sequence, out)
+
+
+def test_mask_fit_scores_each_box_on_the_masks_of_the_whole_track(sequence, tmp_path):
+    from vsrd.autolabel.track_fusion import static_boxes_by_instance
+    from vsrd.autolabel.track_mask_fit import TrackMaskFit
+    from vsrd.report.records import read_target_record
+
+    out = tmp_path / "out"
+    _write_records(out, sequence)
+    folder = target_record_path(out, sequence.name, 0).parent
+    records = [read_target_record(path) for path in sorted(folder.glob("*.json"))]
+    boxes = static_boxes_by_instance(records, sequence)[26003]
+    fit = TrackMaskFit(sequence, scene.scene_config())
+    assert fit.track_frames(26003) == list(range(20))  # a mask in every frame
+    right, deep, right_again = fit(26003, boxes)  # targets 2, 9 (2.5 m too deep), 16
+    assert right > 0.9 and right_again > 0.9 and deep < 0.6
+    # Scored on 4 frames of the 20, spread over the track, the ranking holds.
+    few = TrackMaskFit(sequence, scene.scene_config(), max_frames=4)(26003, boxes)
+    assert few[1] < 0.7 < min(few[0], few[2])
+    assert fit.track_frames(12345) == [] and not fit(12345, boxes).any()  # never seen
+
+
+def test_mask_fit_overrules_a_majority_the_masks_disagree_with(sequence, tmp_path):
+    from vsrd.autolabel.track_mask_fit import TrackMaskFit
+
+    out = tmp_path / "out"
+    _write_records(out, sequence, shifted=(9, 16))  # two of three targets 2.5 m too deep
+    plain = fuse_sequence_labels(sequence, out)
+    assert plain["instances"]["26003"]["target_frame"] in (9, 16)  # the majority wins
+    assert plain["mask_fit"] is False and "mask_fit" not in plain["instances"]["26003"]
+    summary = fuse_sequence_labels(sequence, out, mask_fit=TrackMaskFit(sequence, scene.scene_config()))
+    assert summary["instances"]["26003"]["target_frame"] == 2  # the one the masks bear out
+    assert summary["mask_fit"] is True and summary["instances"]["26003"]["mask_fit"] > 0.9
+    for frame in range(20):
+        centre = _true_box(scene.CARS[0], frame)[0]
+        fused = read_kitti_labels(label_path(out, sequence.name, frame))
+        assert any(np.allclose(o.centre, centre, atol=1e-4) for o in fused), frame

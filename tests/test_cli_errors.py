@@ -383,3 +383,22 @@ def test_a_paper_run_from_before_ray_chunks_resumes(tmp_path):
     (out / "config.json").write_text(json.dumps(one_pass))
     with pytest.raises(DataError, match=r"optim\.steps"):
         check_resume(out, paper, SEQUENCE, None, overwrite=False)
+
+
+def test_a_fused_folder_resumes_with_the_other_fusion_and_not_without(tmp_path):
+    import dataclasses
+
+    from vsrd.autolabel.config import preset
+    from vsrd.commands.autolabel_resume import check_resume
+    from vsrd.data.sequence import DataError
+
+    robust = preset("robust")
+    out = tmp_path / "out"
+    older = json.loads(json.dumps(robust.to_dict()))
+    older["robust"]["track_fusion"] = "medoid"  # robust before the masks scored the candidates
+    older["robust"]["track_fusion_confidence"] = "agreement"
+    fake_finished_run(out, older, None)
+    assert check_resume(out, robust, SEQUENCE, None, overwrite=False)  # fused again on resume
+    unfused = dataclasses.replace(robust, robust=dataclasses.replace(robust.robust, track_fusion="none"))
+    with pytest.raises(DataError, match=r"differs in robust\.track_fusion"):
+        check_resume(out, unfused, SEQUENCE, None, overwrite=False)

@@ -524,14 +524,18 @@ class RobustConfig:
     confidence_view_reduction: Literal["mean", "median"] = "mean"
     """"view-consistency": how the per-view IoUs of a box are reduced: their mean, or their
     median (a few views that a robust weighting let the box disagree with do not mark it down)."""
-    track_fusion: Literal["none", "medoid"] = "none"
+    track_fusion: Literal["none", "medoid", "medoid-masks"] = "none"
     """A parked car labeled by several targets: "medoid" gives it, in every frame, the box of
     the target it agrees with best over all the car's targets (the medoid by bird's-eye-view
     IoU, each box weighted by the frames its target labels), once the plan is labeled
-    (:mod:`vsrd.autolabel.track_fusion`; ``robust``); "none": each group keeps its own target's
-    boxes (the paper, the released code)."""
+    (:mod:`vsrd.autolabel.track_fusion`); "medoid-masks" (``robust``): the box whose agreement
+    with the others times its fit to the car's masks in every frame of its track (the
+    view-consistency score over the whole track, :mod:`vsrd.autolabel.track_mask_fit`) is
+    largest; "none": each group keeps its own target's boxes (the paper, the released code).
+    Fusion changes no target's fit: a folder labeled with one fusion resumes with the other
+    and is fused again."""
     track_fusion_confidence: Literal["own", "agreement"] = "own"
-    """"medoid": the fused labels' confidence: the medoid box's own, or its own times its
+    """With fusion: the fused labels' confidence: the winning box's own, or its own times its
     agreement (its weighted mean BEV IoU with the car's other boxes)."""
 
 
@@ -677,7 +681,10 @@ def robust_preset() -> AutolabelConfig:
     static world, five noise draws: segmenter + pose 71.6 -> 86.5, exact 96.8 -> 99.5; pose
     noise alone 93.6 -> 91.5, one draw 92.4 -> 79.0), and a group whose co-visibility window
     is a few frames short of ``num_sources`` labeled from at least 8 (``min_sources=8``: no
-    group skipped on the bench; segmenter + pose seed 0 / draw 3 94.8 / 69.3 -> 97.3 / 71.4).
+    group skipped on the bench; segmenter + pose seed 0 / draw 3 94.8 / 69.3 -> 97.3 / 71.4),
+    and the fused box chosen by its fit to the car's masks over its whole track too
+    (``track_fusion="medoid-masks"``: segmenter + pose, five draws, 87.4 -> 90.8; exact
+    99.5 -> 99.1; the motion model on, three draws, 83.3 -> 89.0).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -688,7 +695,7 @@ def robust_preset() -> AutolabelConfig:
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
-        confidence_view_reduction="median", track_fusion="medoid", min_sources=8,
+        confidence_view_reduction="median", track_fusion="medoid-masks", min_sources=8,
     ))
 
 

@@ -57,6 +57,7 @@ from vsrd.autolabel.targets import (
     visible_ids_by_frame,
 )
 from vsrd.autolabel.track_fusion import PER_TARGET_LABELS, fuse_sequence_labels
+from vsrd.autolabel.track_mask_fit import TrackMaskFit
 from vsrd.autolabel.tracks import relink_sequence
 from vsrd.autolabel.view_confidence import score_view_consistency
 from vsrd.autolabel.views import RefinedMasks, load_views
@@ -282,6 +283,16 @@ def fuse_when_complete(sequence: Sequence, out: Path, config: AutolabelConfig,
         log.info("%s: %d of %d targets finished; the shard that finishes last fuses the labels",
                  sequence.name, len(done), len(planned))
         return False
-    fuse_sequence_labels(sequence, out, config.robust.track_fusion_confidence,
-                         config.optim.projection_near)
+    fuse_labels(sequence, out, config)
     return True
+
+
+def fuse_labels(sequence: Sequence, out: Path, config: AutolabelConfig) -> dict:
+    """:func:`~vsrd.autolabel.track_fusion.fuse_sequence_labels` as ``config.robust.track_fusion``
+    asks (with ``"medoid-masks"`` each candidate scored on the car's masks over its track, read
+    from the sequence as the plan reads it); returns the fusion summary."""
+    robust = config.robust
+    mask_fit = (TrackMaskFit(relinked(sequence, config), config)
+                if robust.track_fusion == "medoid-masks" else None)
+    return fuse_sequence_labels(sequence, out, robust.track_fusion_confidence,
+                                config.optim.projection_near, mask_fit)

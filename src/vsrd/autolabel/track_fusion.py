@@ -11,7 +11,11 @@ own target), once the targets are labeled (:func:`fuse_sequence_labels`):
    gravity-aligned frame of that instance's first target (a static world, by the poses).
 2. :func:`medoid`: per instance, the box whose summed bird's-eye-view IoU with the others is
    largest, each box weighted by the frames its target labels (its group's size). Its
-   *agreement* is its weighted mean IoU with the other boxes.
+   *agreement* is its weighted mean IoU with the other boxes. With ``"medoid-masks"``
+   (``robust``) that sum is multiplied by each box's fit to the car's masks over its whole
+   track (:mod:`vsrd.autolabel.track_mask_fit`): of the boxes most targets agree with, the one
+   the near and far frames of the track bear out (segmenter + pose, five noise draws: 87.4 ->
+   90.8 static Easy BEV@0.5, bench/autolabel_robust.md).
 3. :func:`fused_frame_labels`: every frame whose target labels the instance gets the medoid box,
    carried there by the poses, its 2D box its projection: exactly the label the medoid's own
    target gives the frames of its own group. Moving boxes (motion model) keep their target's
@@ -32,6 +36,7 @@ import json
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from collections.abc import Callable
 
 import numpy as np
 import torch
@@ -90,6 +95,9 @@ class FusedBox:
     """Weighted mean BEV IoU of the medoid with the other targets' boxes; None for one box."""
     boxes: int
     """How many targets' boxes were fused."""
+    mask_fit: float | None = None
+    """With a mask-fit score (``"medoid-masks"``): the winner's fit to the car's masks over its
+    track, in [0, 1]; None without."""
 
     def confidence(self, mode: str) -> float:
         """The fused labels' confidence: the medoid's own, or ``"agreement"``: times its agreement."""
@@ -125,10 +133,17 @@ def static_boxes_by_instance(records: list[TargetRecord], sequence: Sequence) ->
     return by_instance
 
 
-def medoid(boxes: list[TrackBox]) -> tuple[int, float | None]:
+MaskFit = Callable[[int, list[TrackBox]], np.ndarray]
+"""``(instance_id, boxes) -> (N,)``: each box's fit to the instance's masks over its track
+(:class:`vsrd.autolabel.track_mask_fit.TrackMaskFit`)."""
+
+
+def medoid(boxes: list[TrackBox], mask_fit: np.ndarray | None = None) -> tuple[int, float | None]:
     """Index of the box with the largest weighted sum of BEV IoU with all boxes (itself
     included, so a box of a large group counts for itself too; the first on exact ties), and its
-    agreement: its weighted mean IoU with the other boxes (None for a single box).
+    agreement: its weighted mean IoU with the other boxes (None for a single box). With
+    ``mask_fit`` ((N,), each box's fit to the car's masks) the sum is multiplied by it first
+    (the plain sum where every fit is 0: nothing to tell the boxes apart).
 
     >>> box = lambda x, w: TrackBox(0, w, np.zeros(3), np.array([4.0, 1.5, 1.8]), 0.0,
     ...                             np.array([x, 0.0, 10.0]), 0.0, 1.0)
@@ -136,25 +151,32 @@ def medoid(boxes: list[TrackBox]) -> tuple[int, float | None]:
     (2, 0.0)
     >>> medoid([box(0.0, 1), box(0.3, 1), box(0.6, 1), box(5.0, 1)])[0]   # the middle one
     1
+    >>> medoid([box(0.0, 1), box(0.3, 1), box(0.6, 1)], np.array([0.6, 0.7, 0.9]))[0]
+    2
     """
     vectors = np.array([[*b.reference_centre, *b.size_lhw, b.reference_yaw] for b in boxes])
     weights = np.array([b.weight for b in boxes], dtype=np.float64)
     overlap = bev_iou(vectors[:, None], vectors[None])
     support = overlap @ weights
-    best = int(np.argmax(support))
+    score = support if mask_fit is None or not np.any(mask_fit > 0) else support * mask_fit
+    best = int(np.argmax(score))
     others = weights.sum() - weights[best]
     agreement = None if others <= 0 else float((support[best] - weights[best]) / others)
     return best, agreement
 
 
-def fuse_boxes(records: list[TargetRecord], sequence: Sequence) -> dict[int, FusedBox]:
-    """The fused box of every instance with static boxes in two or more targets."""
+def fuse_boxes(records: list[TargetRecord], sequence: Sequence,
+               mask_fit: MaskFit | None = None) -> dict[int, FusedBox]:
+    """The fused box of every instance with static boxes in two or more targets (with
+    ``mask_fit``, chosen by :func:`medoid` with each box's fit to the car's masks)."""
     fused = {}
     for instance, boxes in static_boxes_by_instance(records, sequence).items():
         if len(boxes) < 2:
             continue
-        best, agreement = medoid(boxes)
-        fused[instance] = FusedBox(instance, boxes[best], agreement, len(boxes))
+        fit = None if mask_fit is None else np.asarray(mask_fit(instance, boxes), dtype=np.float64)
+        best, agreement = medoid(boxes, fit)
+        fused[instance] = FusedBox(instance, boxes[best], agreement, len(boxes),
+                                   None if fit is None else float(fit[best]))
     return fused
 
 
@@ -207,10 +229,12 @@ def carried_label(fused: FusedBox, owner: TargetRecord, sequence: Sequence, fram
                                  score=fused.confidence(confidence), type=CAR)
 
 
-def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own", near: float = 0.1) -> dict:
+def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own", near: float = 0.1,
+                         mask_fit: MaskFit | None = None) -> dict:
     """Fuse the labeled targets of ``sequence`` in ``out``: read every target record and its
     own labels (``OUT/labels_per_target``), write ``OUT/labels`` for every group frame and the
-    summary ``OUT/fusion/<sequence>.json``; returns the summary. Raises :class:`DataError` for
+    summary ``OUT/fusion/<sequence>.json``; returns the summary. ``mask_fit``: score the
+    candidates against the cars' masks too (``"medoid-masks"``). Raises :class:`DataError` for
     a record written before fusion existed (no ``label_instance_ids``)."""
     out = Path(out)
     folder = target_record_path(out, sequence.name, 0).parent
@@ -219,7 +243,7 @@ def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own",
         if record.boxes and not record.label_instance_ids:
             raise DataError(f"{record.path}: a record without label_instance_ids (written before "
                             "track fusion); relabel this folder with --overwrite")
-    fused = fuse_boxes(records, sequence)
+    fused = fuse_boxes(records, sequence, mask_fit)
     by_frame = {record.target_frame: record for record in records}
     for record in records:
         per_target = {}
@@ -233,8 +257,11 @@ def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own",
         "sequence": sequence.name,
         "targets": len(records),
         "confidence": confidence,
+        "mask_fit": mask_fit is not None,
         "instances": {str(i): {"target_frame": f.box.target_frame, "boxes": f.boxes,
-                               "agreement": f.agreement} for i, f in sorted(fused.items())},
+                               "agreement": f.agreement,
+                               **({} if f.mask_fit is None else {"mask_fit": f.mask_fit})}
+                      for i, f in sorted(fused.items())},
     }
     write_text_atomic(out / "fusion" / f"{sequence.name}.json", json.dumps(summary, indent=1))
     low = sorted(i for i, f in fused.items() if f.agreement is not None and f.agreement < 0.5)

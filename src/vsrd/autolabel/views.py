@@ -102,6 +102,11 @@ class RefinedMasks:
                                                     self.min_piece_fraction)
         return self._frames[frame]
 
+    def forget_before(self, frame: int) -> None:
+        """Drop the kept frames before ``frame`` (a caller walking a long sequence forwards)."""
+        for kept in [f for f in self._frames if f < frame]:
+            del self._frames[kept]
+
 
 def checked_pose(sequence: Sequence, frame: int) -> np.ndarray:
     """The frame's (4, 4) camera-to-world pose; ``DataError`` naming the frame if malformed."""
