@@ -14,8 +14,8 @@ own target), once the targets are labeled (:func:`fuse_sequence_labels`):
    *agreement* is its weighted mean IoU with the other boxes. With ``"medoid-masks"``
    (``robust``) that sum is multiplied by each box's fit to the car's masks over its whole
    track (:mod:`vsrd.autolabel.track_mask_fit`): of the boxes most targets agree with, the one
-   the near and far frames of the track bear out (segmenter + pose, five noise draws: 87.4 ->
-   90.8 static Easy BEV@0.5, bench/autolabel_robust.md).
+   the near and far frames of the track bear out (segmenter + pose, five noise draws, static
+   world: 87.4 -> 90.8 static Easy BEV@0.5; bench/autolabel_robust.md).
 3. :func:`fused_frame_labels`: every frame whose target labels the instance gets the medoid box,
    carried there by the poses, its 2D box its projection: exactly the label the medoid's own
    target gives the frames of its own group. Moving boxes (motion model) keep their target's
