@@ -684,7 +684,8 @@ def robust_preset() -> AutolabelConfig:
     group skipped on the bench; segmenter + pose seed 0 / draw 3 94.8 / 69.3 -> 97.3 / 71.4),
     and the fused box chosen by its fit to the car's masks over its whole track too
     (``track_fusion="medoid-masks"``: segmenter + pose, five draws, 87.4 -> 90.8; exact
-    99.5 -> 99.1; the motion model on, three draws, 83.3 -> 89.0).
+    99.5 -> 99.1; the preset itself, motion model on, 89.5 over five draws against exact
+    96.8, 83.3 -> 89.0 on the three draws measured before).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
