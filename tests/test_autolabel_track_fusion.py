@@ -226,3 +226,16 @@ def test_mask_fit_overrules_a_majority_the_masks_disagree_with(sequence, tmp_pat
         centre = _true_box(scene.CARS[0], frame)[0]
         fused = read_kitti_labels(label_path(out, sequence.name, frame))
         assert any(np.allclose(o.centre, centre, atol=1e-4) for o in fused), frame
+
+
+def test_a_finished_folder_is_fused_again_with_the_other_mode(tmp_path):
+    sequence = read_kitti360(scene.write_box_scene(tmp_path / "kitti360"), scene.SEQUENCE)
+    out = tmp_path / "out"
+    assert label_sequence(sequence, out, _fusion_config(), progress=False).labeled == 1
+    fusion = out / "fusion" / f"{scene.SEQUENCE}.json"
+    assert json.loads(fusion.read_text())["mask_fit"] is False
+    config = _fusion_config()
+    config = dataclasses.replace(config, robust=dataclasses.replace(config.robust, track_fusion="medoid-masks"))
+    summary = label_sequence(sequence, out, config, progress=False)
+    assert summary.labeled == 0 and summary.existing == 1 and summary.fused
+    assert json.loads(fusion.read_text())["mask_fit"] is True
