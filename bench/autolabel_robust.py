@@ -9,7 +9,8 @@ Usage (resumable: finished targets are skipped on rerun)::
     python bench/autolabel_robust.py --work /tmp/vsrd-robust --data segmenter+pose@1 \
         --targets all --configs new ...   # whole plans, evaluated paired on every frame
 
-Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0; see ``DATA``):
+Per data set (the default ``vsrd synth`` scene, 60 frames, 1408x376, seed 0, or another street
+with ``--scene-seed N``; see ``DATA``):
 
 1. generate the sequence unless it exists (``vsrd synth``'s own noise options, ``DATA``);
 2. label ``--targets`` targets spread evenly over the sequence with each configuration
@@ -528,6 +529,9 @@ def main() -> None:
     parser.add_argument("--report", type=Path, default=None, help="default: WORK/report-<data>.json")
     parser.add_argument("--finished-only", action="store_true",
                         help="evaluate the targets already labeled; label nothing")
+    parser.add_argument("--scene-seed", type=int, default=0,
+                        help="another street: every data set's SynthConfig.seed (noise seeds as "
+                             "they are); use a work folder of its own")
     parser.add_argument("--prepare", action="store_true",
                         help="only generate the data sets (one process, before the labeling runs)")
     parser.add_argument("--table", action="store_true",
@@ -549,11 +553,12 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     report = {"date": time.strftime("%a %b %d %H:%M:%S UTC %Y", time.gmtime()),
               "machine": "2-core CPU sandbox, no GPU, shared",
-              "targets": "all" if args.targets is None else args.targets, "data": {}}
+              "targets": "all" if args.targets is None else args.targets,
+              "scene_seed": args.scene_seed, "data": {}}
     data_sets = args.data if args.prepare or "exact" in args.data else ["exact", *args.data]
     exact_sequence = None
     for data in data_sets:
-        synth = DATA[data]
+        synth = DATA[data] if args.scene_seed == 0 else dataclasses.replace(DATA[data], seed=args.scene_seed)
         root = args.work / "data" / data
         ready = root / "bench-ready"  # written last: a killed generation is redone
         if not ready.is_file():
