@@ -40,20 +40,22 @@ def _true_box(car, frame):
     return scene.car_in_camera(car, frame)
 
 
-def _write_records(out, sequence, shifted=(9,), moving_at=None):
+def _write_records(out, sequence, shifted=(9,), moving_at=()):
     """Three targets' records and own labels: car 26003 2.5 m too deep in the targets
-    ``shifted`` and right in the others; car 26008 right everywhere, flagged moving in target
-    ``moving_at``."""
+    ``shifted`` and right in the others; car 26008 right everywhere but in the targets
+    ``moving_at``, which flag it moving and place it 1.5 m to the side."""
     for target, group in GROUPS.items():
         boxes, per_frame = [], {}
         for car in scene.CARS:
             centre, size, yaw = _true_box(car, target)
             if car[0] == 3 and target in shifted:
                 centre = centre + np.array([0.0, 0.0, 2.5])
+            if car[0] == 8 and target in moving_at:
+                centre = centre + np.array([1.5, 0.0, 0.0])
             boxes.append({"instance_id": 26000 + car[0], "centre": centre.tolist(),
                           "size_lhw": size.tolist(), "yaw": yaw, "confidence": 0.5 + car[0] / 100,
                           "centre_camera": centre.tolist(), "yaw_camera": yaw,
-                          **({"moving": True} if target == moving_at and car[0] == 8 else {})})
+                          **({"moving": True} if target in moving_at and car[0] == 8 else {})})
         for frame in group:
             ids, objects = [], []
             for box in boxes:
@@ -116,7 +118,7 @@ def test_agreement_confidence_marks_down_a_car_its_targets_disagree_on(sequence,
 
 def test_moving_boxes_keep_their_own_labels(sequence, tmp_path):
     out = tmp_path / "out"
-    _write_records(out, sequence, moving_at=9)
+    _write_records(out, sequence, moving_at=(9,))
     fuse_sequence_labels(sequence, out)
     for frame in GROUPS[9]:
         own = read_kitti_labels(label_path(out, sequence.name, frame, PER_TARGET_LABELS))
@@ -239,3 +241,19 @@ def test_a_finished_folder_is_fused_again_with_the_other_mode(tmp_path):
     summary = label_sequence(sequence, out, config, progress=False)
     assert summary.labeled == 0 and summary.existing == 1 and summary.fused
     assert json.loads(fusion.read_text())["mask_fit"] is True
+
+
+def test_a_car_most_targets_find_parked_is_parked_in_every_frame(sequence, tmp_path):
+    out = tmp_path / "out"
+    _write_records(out, sequence, moving_at=(9,))  # 26008 moving in one target of three
+    summary = fuse_sequence_labels(sequence, out, moving_vote=0.5)
+    assert summary["parked_by_vote"] == [26008]
+    for frame in GROUPS[9]:  # target 9's frames get the fused parked box, not the moving one
+        far = _by_depth(read_kitti_labels(label_path(out, sequence.name, frame)))[-1]
+        assert np.allclose(far.centre, _true_box(scene.CARS[1], frame)[0], atol=1e-4), frame
+    _write_records(out, sequence, moving_at=(2, 9))  # moving in two of three: it moves
+    summary = fuse_sequence_labels(sequence, out, moving_vote=0.5)
+    assert summary["parked_by_vote"] == [] and "26008" not in summary["instances"]
+    for frame in GROUPS[9]:
+        own = read_kitti_labels(label_path(out, sequence.name, frame, PER_TARGET_LABELS))
+        assert _by_depth(read_kitti_labels(label_path(out, sequence.name, frame)))[-1] == _by_depth(own)[-1]

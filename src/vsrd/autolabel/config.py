@@ -537,6 +537,12 @@ class RobustConfig:
     track_fusion_confidence: Literal["own", "agreement"] = "own"
     """With fusion: the fused labels' confidence: the winning box's own, or its own times its
     agreement (its weighted mean BEV IoU with the car's other boxes)."""
+    track_fusion_moving_vote: float = 0.0
+    """With fusion and the motion model: a car found moving by fewer than this share of the
+    targets that label it (and parked by the others) is taken as parked: its fused static box
+    labels every frame of those targets, the moving boxes' frames too (0.5 in ``robust``: the
+    motion model calls a parked car moving in a few targets on noisy masks; segmenter + pose,
+    five draws, 89.5 -> 90.9). 0: a moving box always keeps its own labels."""
 
 
 @dataclass(frozen=True)
@@ -685,7 +691,9 @@ def robust_preset() -> AutolabelConfig:
     and the fused box chosen by its fit to the car's masks over its whole track too
     (``track_fusion="medoid-masks"``: segmenter + pose, five draws, 87.4 -> 90.8; exact
     99.5 -> 99.1; the preset itself, motion model on, 89.5 over five draws against exact
-    96.8, 83.3 -> 89.0 on the three draws measured before).
+    96.8, 83.3 -> 89.0 on the three draws measured before), and a car most of whose targets
+    find it parked labeled parked in every frame (``track_fusion_moving_vote=0.5``: the preset,
+    five draws, 89.5 -> 90.9).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -697,6 +705,7 @@ def robust_preset() -> AutolabelConfig:
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
         mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
         confidence_view_reduction="median", track_fusion="medoid-masks", min_sources=8,
+        track_fusion_moving_vote=0.5,
     ))
 
 

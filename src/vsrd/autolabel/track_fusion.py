@@ -19,7 +19,8 @@ own target), once the targets are labeled (:func:`fuse_sequence_labels`):
 3. :func:`fused_frame_labels`: every frame whose target labels the instance gets the medoid box,
    carried there by the poses, its 2D box its projection: exactly the label the medoid's own
    target gives the frames of its own group. Moving boxes (motion model) keep their target's
-   labels, and so does a car only one target labels.
+   labels, and so does a car only one target labels; with ``track_fusion_moving_vote`` a car
+   that fewer than that share of its targets find moving is parked, in every frame.
 
 The labels' confidence: the medoid's own (``track_fusion_confidence = "own"``), or its own times
 its agreement (``"agreement"``).
@@ -98,6 +99,21 @@ class FusedBox:
     mask_fit: float | None = None
     """With a mask-fit score (``"medoid-masks"``): the winner's fit to the car's masks over its
     track, in [0, 1]; None without."""
+    moving_boxes: int = 0
+    """How many targets found the car moving (their boxes are not fused)."""
+
+    def parked_by_vote(self, moving_vote: float) -> bool:
+        """Whether fewer than ``moving_vote`` of the targets that label the car find it moving
+        (and at least one does): it is then parked in every frame.
+
+        >>> box = TrackBox(0, 1, np.zeros(3), np.ones(3), 0.0, np.zeros(3), 0.0, 1.0)
+        >>> FusedBox(1, box, 1.0, boxes=3, moving_boxes=1).parked_by_vote(0.5)
+        True
+        >>> FusedBox(1, box, 1.0, boxes=2, moving_boxes=2).parked_by_vote(0.5)
+        False
+        """
+        share = self.moving_boxes / (self.boxes + self.moving_boxes)
+        return 0 < share < moving_vote
 
     def confidence(self, mode: str) -> float:
         """The fused labels' confidence: the medoid's own, or ``"agreement"``: times its agreement."""
@@ -169,6 +185,10 @@ def fuse_boxes(records: list[TargetRecord], sequence: Sequence,
                mask_fit: MaskFit | None = None) -> dict[int, FusedBox]:
     """The fused box of every instance with static boxes in two or more targets (with
     ``mask_fit``, chosen by :func:`medoid` with each box's fit to the car's masks)."""
+    moving: dict[int, int] = {}
+    for record in records:
+        for box in record.boxes:
+            moving[box.instance_id] = moving.get(box.instance_id, 0) + bool(box.moving)
     fused = {}
     for instance, boxes in static_boxes_by_instance(records, sequence).items():
         if len(boxes) < 2:
@@ -176,7 +196,7 @@ def fuse_boxes(records: list[TargetRecord], sequence: Sequence,
         fit = None if mask_fit is None else np.asarray(mask_fit(instance, boxes), dtype=np.float64)
         best, agreement = medoid(boxes, fit)
         fused[instance] = FusedBox(instance, boxes[best], agreement, len(boxes),
-                                   None if fit is None else float(fit[best]))
+                                   None if fit is None else float(fit[best]), moving[instance])
     return fused
 
 
@@ -188,20 +208,22 @@ def fused_frame_labels(
     records_by_frame: dict[int, TargetRecord],
     confidence: str = "own",
     near: float = 0.1,
+    moving_vote: float = 0.0,
 ) -> dict[int, list[KittiObject]]:
     """The labels of ``record``'s group frames: its own labels (``per_target``, by frame, the
     lines in the order of ``record.label_instance_ids``) with each fused instance's line
     replaced by the fused box carried into that frame (left out where it does not project
-    into the frame, as the targets' labels are)."""
+    into the frame, as the targets' labels are); a moving box keeps its line unless its car is
+    parked by ``moving_vote`` (:meth:`FusedBox.parked_by_vote`)."""
     labels = {}
     for frame in record.group_frames:
         own = dict(zip(record.label_instance_ids.get(frame, []), per_target.get(frame, [])))
         objects = []
         for box in record.boxes:
-            if box.moving or box.instance_id not in fused:
+            winner = fused.get(box.instance_id)
+            if winner is None or (box.moving and not winner.parked_by_vote(moving_vote)):
                 label = own.get(box.instance_id)
             else:
-                winner = fused[box.instance_id]
                 label = carried_label(winner, records_by_frame[winner.box.target_frame], sequence,
                                       frame, confidence, near)
             if label is not None:
@@ -230,11 +252,12 @@ def carried_label(fused: FusedBox, owner: TargetRecord, sequence: Sequence, fram
 
 
 def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own", near: float = 0.1,
-                         mask_fit: MaskFit | None = None) -> dict:
+                         mask_fit: MaskFit | None = None, moving_vote: float = 0.0) -> dict:
     """Fuse the labeled targets of ``sequence`` in ``out``: read every target record and its
     own labels (``OUT/labels_per_target``), write ``OUT/labels`` for every group frame and the
     summary ``OUT/fusion/<sequence>.json``; returns the summary. ``mask_fit``: score the
-    candidates against the cars' masks too (``"medoid-masks"``). Raises :class:`DataError` for
+    candidates against the cars' masks too (``"medoid-masks"``); ``moving_vote``: see
+    :meth:`FusedBox.parked_by_vote`. Raises :class:`DataError` for
     a record written before fusion existed (no ``label_instance_ids``)."""
     out = Path(out)
     folder = target_record_path(out, sequence.name, 0).parent
@@ -251,13 +274,15 @@ def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own",
             path = label_path(out, sequence.name, frame, PER_TARGET_LABELS)
             per_target[frame] = read_kitti_labels(path) if path.is_file() else []
         for frame, objects in fused_frame_labels(record, per_target, fused, sequence, by_frame,
-                                                 confidence, near).items():
+                                                 confidence, near, moving_vote).items():
             write_kitti_labels(label_path(out, sequence.name, frame), objects)
     summary = {
         "sequence": sequence.name,
         "targets": len(records),
         "confidence": confidence,
         "mask_fit": mask_fit is not None,
+        "moving_vote": moving_vote,
+        "parked_by_vote": sorted(i for i, f in fused.items() if f.parked_by_vote(moving_vote)),
         "instances": {str(i): {"target_frame": f.box.target_frame, "boxes": f.boxes,
                                "agreement": f.agreement,
                                **({} if f.mask_fit is None else {"mask_fit": f.mask_fit})}
