@@ -295,5 +295,4 @@ def fuse_labels(sequence: Sequence, out: Path, config: AutolabelConfig) -> dict:
     mask_fit = (TrackMaskFit(relinked(sequence, config), config)
                 if robust.track_fusion == "medoid-masks" else None)
     return fuse_sequence_labels(sequence, out, robust.track_fusion_confidence,
-                                config.optim.projection_near, mask_fit,
-                                robust.track_fusion_moving_vote if config.motion is not None else 0.0)
+                                config.optim.projection_near, mask_fit, robust.track_fusion_moving_vote)
