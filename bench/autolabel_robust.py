@@ -166,6 +166,9 @@ def fill_yaw_with(**parts) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
+    # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
+    "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, pose_correction=True)),
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
     "new+pieces": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
