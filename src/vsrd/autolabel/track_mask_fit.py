@@ -19,7 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from vsrd.autolabel.config import AutolabelConfig
-from vsrd.autolabel.targets import Target, spread_evenly
+from vsrd.autolabel.targets import Target, spread_evenly, track_frames
 from vsrd.autolabel.track_fusion import TrackBox
 from vsrd.autolabel.view_confidence import score_view_consistency
 from vsrd.autolabel.views import RefinedMasks, load_views, view_instances
@@ -52,11 +52,11 @@ class TrackMaskFit:
         """The frames (sorted) where the instance has a mask passing the source views' limits.
         The first call refines every frame once, keeping only which ids each holds."""
         if self._tracks is None:
-            self._tracks = {}
+            ids_by_frame = {}
             for frame in self.sequence.frame_indices:
-                for seen in view_instances(self.masks, frame, False, self.config.targets):
-                    self._tracks.setdefault(seen, []).append(frame)
+                ids_by_frame[frame] = tuple(view_instances(self.masks, frame, False, self.config.targets))
                 self.masks.forget_before(frame + 1)
+            self._tracks = track_frames(ids_by_frame)
         return self._tracks.get(instance_id, [])
 
     def __call__(self, instance_id: int, boxes: list[TrackBox]) -> np.ndarray:
