@@ -561,7 +561,7 @@ def main() -> None:
     data_sets = args.data if args.prepare or "exact" in args.data else ["exact", *args.data]
     exact_sequence = None
     for data in data_sets:
-        synth = DATA[data] if args.scene_seed == 0 else dataclasses.replace(DATA[data], seed=args.scene_seed)
+        synth = dataclasses.replace(DATA[data], seed=args.scene_seed)  # DATA: street 0
         root = args.work / "data" / data
         ready = root / "bench-ready"  # written last: a killed generation is redone
         if not ready.is_file():

@@ -46,11 +46,11 @@ RESULT_NEUTRAL = {
 }
 """Configuration fields that change no target's labels (beyond float round-off): memory and
 speed, or only the fusion done once the plan is labeled; each with a test of which old and new
-values are interchangeable: a resume may differ there. ``render.ray_chunk`` back-propagates the same loss in pieces (losses equal to
-4e-6 relative), ``render.chunk_threads`` several pieces at once (the same floats as one
-thread), ``render.compiled_residual`` the same field through a compiled kernel (float
-round-off); a residual cutoff of 20 or more (``paper``'s) moves the scene SDF by at most
-4e-8 m (bench/autolabel_speed.md). Track fusion changes no target's fit, only the fused
+values are interchangeable: a resume may differ there. ``render.ray_chunk`` back-propagates
+the same loss in pieces (losses equal to 4e-6 relative), ``render.chunk_threads`` several
+pieces at once (the same floats as one thread), ``render.compiled_residual`` the same field
+through a compiled kernel (float round-off); a residual cutoff of 20 or more (``paper``'s)
+moves the scene SDF by at most 4e-8 m (bench/autolabel_speed.md). Track fusion changes no target's fit, only the fused
 labels written once the plan is labeled: a folder fused one way (``robust.track_fusion``
 "medoid" or "medoid-masks", any ``track_fusion_confidence`` or ``track_fusion_moving_vote``)
 resumes with the other and is fused again, which is how a finished folder is re-fused; fusion
