@@ -38,19 +38,46 @@ def test_refine_mask_keeps_the_pieces_of_a_split_mask_and_drops_specks():
     assert refine_mask(mask, min_piece_fraction=0.95).sum() == largest.sum()
 
 
-@pytest.fixture(scope="module")
-def pole_scene(tmp_path_factory):
-    """The box scene with a 3-px pole painted over the middle of car 3's mask in every frame."""
-    root = box_scene.write_box_scene(tmp_path_factory.mktemp("pole"))
+def _paint_pole(root, at: float) -> None:
+    """Paint a 3-px pole over car 3's mask in every frame, ``at`` (0..1) along its width."""
     folder = root / "data_2d_semantics" / "train" / box_scene.SEQUENCE / "image_00" / "instance"
     for path in sorted(folder.glob("*.png")):
         instance = np.array(Image.open(path))
         columns = np.flatnonzero((instance == CAR).any(axis=0))
         if columns.size > 20:
-            middle = (columns[0] + columns[-1]) // 2
-            pole = instance[:, middle - 1:middle - 1 + POLE_PX]
+            column = int(round(columns[0] + at * (columns[-1] - columns[0])))
+            pole = instance[:, column - 1:column - 1 + POLE_PX]
             pole[pole == CAR] = 7000
         Image.fromarray(instance).save(path)
+
+
+def test_refine_mask_keeps_upright_pieces_that_reach_the_car_bottom_only():
+    """``min_piece_height`` / ``max_piece_rise``: the end of a car behind a trunk (a vertical
+    slice down to the wheels) is kept; a neighbour's thin sliver and a piece ending high above
+    the car's bottom are dropped, each by its own rule, though both are above the area floor."""
+    mask = np.zeros((40, 90), bool)
+    mask[10:30, 20:60] = True  # the largest piece: rows 10-29 (20 rows), 800 px
+    mask[16:30, 5:15] = True  # the car's end behind a trunk: 14 rows down to row 29
+    mask[27:30, 66:86] = True  # a sliver along the bottom: 3 rows
+    mask[0:12, 62:65] = True  # a tall piece ending at row 11, 18 rows above the bottom
+    end, sliver, high = (20, 8), (28, 80), (5, 63)
+    both = refine_mask(mask, 0.02, min_piece_height=0.35, max_piece_rise=0.25)
+    assert both[end] and not both[sliver] and not both[high]
+    height_only = refine_mask(mask, 0.02, min_piece_height=0.35)
+    assert height_only[end] and not height_only[sliver] and height_only[high]
+    rise_only = refine_mask(mask, 0.02, max_piece_rise=0.25)
+    assert rise_only[end] and rise_only[sliver] and not rise_only[high]
+    anything = refine_mask(mask, 0.02)
+    assert anything[end] and anything[sliver] and anything[high], "no shape rule: all kept"
+    assert not refine_mask(mask, 0.02, 0.35, 0.25, min_piece_area=150)[end], "140 px < 150 px"
+    assert refine_mask(mask, 0.02, 0.35, 0.25, min_piece_area=100)[end]
+
+
+@pytest.fixture(scope="module")
+def pole_scene(tmp_path_factory):
+    """The box scene with a 3-px pole painted over the middle of car 3's mask in every frame."""
+    root = box_scene.write_box_scene(tmp_path_factory.mktemp("pole"))
+    _paint_pole(root, 0.5)
     sequence = read_kitti360(root, box_scene.SEQUENCE)
     config = box_scene.scene_config()
     targets, _ = find_targets(visible_ids_by_frame(sequence, config.targets), config.targets,
@@ -70,6 +97,32 @@ def test_a_car_behind_a_pole_keeps_its_whole_mask_box(pole_scene):
         box = views.mask_boxes[:, column]
         widths[fraction] = (box[:, 2] - box[:, 0] + 1)[views.mask_visible[:, column]]
     assert bool((widths[0.2] > 1.8 * widths[0.0]).all()), "off: about half the car's width"
+
+
+UPRIGHT_PIECES = dict(min_piece_fraction=0.02, min_piece_height=0.35, max_piece_rise=0.25,
+                      min_piece_area=100)
+"""The upright-piece rule (``RobustConfig.mask_piece_*``) measured on both bench streets."""
+
+
+def test_upright_pieces_keep_the_small_end_piece_a_trunk_cuts_off(tmp_path):
+    """A trunk in front of one end of a car cuts off a piece of a few percent of the mask (the
+    second street's parked cars behind its trees: 2-20 % of the largest piece); the upright
+    rule keeps it, so the mask box spans the whole car, where a 0.2 fraction drops it (and put
+    the fitted box a metre deep on that street: bench/autolabel_robust.md)."""
+    whole = read_kitti360(box_scene.write_box_scene(tmp_path / "whole"), box_scene.SEQUENCE)
+    config = box_scene.scene_config()
+    frames = [f for f in whole.frame_indices if CAR in whole.instances(f, config.targets.class_name)]
+    widths_whole = {f: np.ptp(np.flatnonzero(whole.instances(f, config.targets.class_name)[CAR].mask.any(0)))
+                    for f in frames}
+    root = box_scene.write_box_scene(tmp_path / "cut")  # its own folder: reads are cached by path
+    _paint_pole(root, 0.15)
+    cut = read_kitti360(root, box_scene.SEQUENCE)
+    fifth = RefinedMasks(cut, config.targets.class_name, 0.2)
+    upright = RefinedMasks(cut, config.targets.class_name, **UPRIGHT_PIECES)
+    whole_width = [f for f in frames if np.ptp(upright(f)[CAR].box2d[::2]) >= widths_whole[f] - 1]
+    # Near frames: the piece is over the area floor and the car's near end reaches its bottom.
+    assert len(whole_width) >= 5, whole_width
+    assert all(np.ptp(fifth(f)[CAR].box2d[::2]) < 0.9 * widths_whole[f] for f in whole_width)
 
 
 def _fit(sequence, config, target, fraction):

@@ -322,7 +322,22 @@ class RobustConfig:
     piece's (:func:`vsrd.autolabel.targets.refine_mask`); the mask box then spans the whole
     car instead of its largest piece, which put the box short, nearer and off sideways. The
     target planning (:func:`vsrd.autolabel.run.plan_targets`) reads the masks as before. 0 = off
-    (released code: the largest piece only)."""
+    (released code: the largest piece only). A tree trunk in front of a car's end cuts off a
+    piece of 2-20 % of the largest (the second bench street's parked cars), a speck of
+    segmenter jitter is under 2 %; a sliver of a merged neighbour can be as large as a true
+    end piece, hence the two shape rules below."""
+    mask_piece_min_height: float = 0.0
+    """With ``mask_piece_fraction``: a piece is kept only if its bounding box is at least this
+    fraction of the largest piece's height (a car's end behind an upright occluder is a
+    vertical slice of the car; a neighbour's sliver left by the mask head often is not)."""
+    mask_piece_max_rise: float | None = None
+    """With ``mask_piece_fraction``: a piece is kept only if its bottom row is at most this
+    fraction of the largest piece's height above the largest piece's bottom row (the car's own
+    end reaches down to about its wheels; a farther neighbour's piece ends higher). None: no limit."""
+    mask_piece_min_area: float = 0.0
+    """With ``mask_piece_fraction``: a piece is kept only if it has at least this many pixels
+    (contour area): below about 100 px a car's own end and a fragment of a merged neighbour
+    left by a 28x28 mask head look alike (the bench's segmenter masks: fragments of 9-90 px)."""
     edge_weights: bool = False
     """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
     edge's weight comes from that edge's residual against the instance's median residual of the
@@ -335,6 +350,13 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
+    cut_outline_share: float = 0.0
+    """With ``cut_edge_px``: a left or right mask box edge is also cut when at least this share
+    of all the mask's rows end on that side at a nearer car (within ``cut_edge_px``), wherever
+    their extreme pixel lies: a car whose end is hidden behind a nearer car's sloping roof or
+    bonnet shows its own roof's end at the box edge, touching nothing, while the rows below end
+    at the occluder (:func:`vsrd.autolabel.robust.mask_edge_cuts`). 0 = off (only the rows
+    whose extreme pixel is on the box edge count)."""
     border_cut_bounds: bool = False
     """The top and bottom edges of a mask box touching the left or right image border are
     bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of

@@ -111,12 +111,13 @@ def optimise_and_score(
     ``config.robust.mask_piece_fraction`` the views' (optimisation and scoring) masks keep the
     pieces of a car split by a thin occluder; the plan reads the masks as before."""
     sequence = relinked(sequence, config)
-    masks = RefinedMasks(sequence, config.targets.class_name, config.robust.mask_piece_fraction)
+    masks = RefinedMasks.of_config(sequence, config)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
                        fill_under_body=config.robust.fill_under_body,
                        cut_edge_px=config.robust.cut_edge_px,
-                       border_cut_bounds=config.robust.border_cut_bounds)
+                       border_cut_bounds=config.robust.border_cut_bounds,
+                       cut_outline_share=config.robust.cut_outline_share)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     corrections = boxes.pose_corrections if config.robust.pose_correction_group else None
@@ -131,7 +132,8 @@ def optimise_and_score(
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0,
                                border_cut_bounds=config.robust.border_cut_bounds
-                               and config.robust.confidence_cut_edges)
+                               and config.robust.confidence_cut_edges,
+                               cut_outline_share=config.robust.cut_outline_share)
         all_views = with_corrections(all_views, corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)

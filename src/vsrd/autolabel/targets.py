@@ -84,7 +84,10 @@ class SkippedTarget:
     reason: str
 
 
-def refine_mask(mask: np.ndarray, min_piece_fraction: float = 0.0) -> np.ndarray:
+def refine_mask(
+    mask: np.ndarray, min_piece_fraction: float = 0.0, min_piece_height: float = 0.0,
+    max_piece_rise: float | None = None, min_piece_area: float = 0.0,
+) -> np.ndarray:
     """The largest external contour of a binary mask, filled (holes closed, specks dropped).
 
     Args:
@@ -95,6 +98,16 @@ def refine_mask(mask: np.ndarray, min_piece_fraction: float = 0.0) -> np.ndarray
             all its pieces, so its mask box spans the whole car
             (``RobustConfig.mask_piece_fraction``).
             0: the largest contour only (released code).
+        min_piece_height: a kept piece's bounding box is at least this fraction of the largest
+            piece's height (``RobustConfig.mask_piece_min_height``): a car's end cut off by an
+            upright occluder is a vertical slice of the car, a neighbour's sliver is not.
+        max_piece_rise: a kept piece's bottom row is at most this fraction of the largest
+            piece's height above the largest piece's bottom row (``RobustConfig.
+            mask_piece_max_rise``): the car's own end reaches down to about its wheels. None:
+            no limit.
+        min_piece_area: a kept piece has at least this many pixels (contour area;
+            ``RobustConfig.mask_piece_min_area``): below it a car's own end and a neighbour's
+            fragment left by the mask head look alike.
 
     Returns:
         (H, W) bool; all False for an empty mask.
@@ -105,8 +118,17 @@ def refine_mask(mask: np.ndarray, min_piece_fraction: float = 0.0) -> np.ndarray
         largest = max(contours, key=cv2.contourArea)
         kept = [largest]
         if min_piece_fraction > 0:
-            floor = min_piece_fraction * cv2.contourArea(largest)
-            kept = [c for c in contours if c is largest or cv2.contourArea(c) >= floor]
+            floor = max(min_piece_fraction * cv2.contourArea(largest), min_piece_area)
+            _, top, _, height = cv2.boundingRect(largest)
+            bottom = top + height - 1
+
+            def is_part(contour: np.ndarray) -> bool:
+                _, piece_top, _, piece_height = cv2.boundingRect(contour)
+                rise = bottom - (piece_top + piece_height - 1)
+                return (cv2.contourArea(contour) >= floor and piece_height >= min_piece_height * height
+                        and (max_piece_rise is None or rise <= max_piece_rise * height))
+
+            kept = [c for c in contours if c is largest or is_part(c)]
         cv2.drawContours(refined, kept, -1, color=1, thickness=cv2.FILLED)
     return refined.astype(bool)
 
@@ -134,13 +156,15 @@ def is_large_enough(instance: Instance, config: TargetConfig) -> bool:
 
 
 def refined_instances(
-    sequence: Sequence, frame: int, class_name: str, min_piece_fraction: float = 0.0
+    sequence: Sequence, frame: int, class_name: str, min_piece_fraction: float = 0.0,
+    min_piece_height: float = 0.0, max_piece_rise: float | None = None, min_piece_area: float = 0.0,
 ) -> dict[int, Instance]:
-    """Every non-empty refined instance of ``class_name`` in one frame (no size limits);
-    ``min_piece_fraction`` as :func:`refine_mask`'s."""
+    """Every non-empty refined instance of ``class_name`` in one frame (no size limits); the
+    piece options as :func:`refine_mask`'s."""
     result = {}
     for instance_id, instance in sequence.instances(frame, class_name).items():
-        mask = refine_mask(instance.mask, min_piece_fraction)
+        mask = refine_mask(instance.mask, min_piece_fraction, min_piece_height, max_piece_rise,
+                           min_piece_area)
         box = tight_box(mask)
         if box is not None:
             result[instance_id] = Instance(instance_id, instance.class_name, mask, box)

@@ -45,7 +45,7 @@ class TrackMaskFit:
         self.sequence = sequence
         self.config = config
         self.max_frames = max_frames
-        self.masks = RefinedMasks(sequence, config.targets.class_name, config.robust.mask_piece_fraction)
+        self.masks = RefinedMasks.of_config(sequence, config)
         self._tracks: dict[int, list[int]] | None = None
 
     def track_frames(self, instance_id: int) -> list[int]:
@@ -71,7 +71,8 @@ class TrackMaskFit:
         views = load_views(self.sequence, target, tuple(frames), self.config.targets, with_sdfs=False,
                            masks=self.masks,
                            cut_edge_px=robust.cut_edge_px if robust.confidence_cut_edges else 0,
-                           border_cut_bounds=robust.border_cut_bounds and robust.confidence_cut_edges)
+                           border_cut_bounds=robust.border_cut_bounds and robust.confidence_cut_edges,
+                           cut_outline_share=robust.cut_outline_share)
         self.masks.forget_before(frames[0])
         centre = np.array([b.reference_centre for b in boxes], dtype=np.float64)
         size = np.array([b.size_lhw for b in boxes], dtype=np.float64)
