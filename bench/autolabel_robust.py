@@ -169,25 +169,15 @@ CONFIGS = {
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
-    # The lead's round of 2026-12-22 (afternoon): robust keeping mask pieces down to 2 % of the
-    # largest, any shape; then only upright pieces reaching down to the car's bottom.
+    # The lead's round of 2026-12-22 (late morning): robust keeping mask pieces down to 2 % of the
+    # largest, any shape; then pieces of 2-20 % only where upright (UprightPieces' defaults).
     "new+pieces0.02": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, mask_piece_fraction=0.02, mask_piece_min_height=0.0,
-        mask_piece_max_rise=None)),
-    "new+upright-pieces": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, mask_piece_fraction=0.02, mask_piece_min_height=0.35,
-        mask_piece_max_rise=0.25)),
-    "new+upright100": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, mask_piece_fraction=0.02, mask_piece_min_height=0.35,
-        mask_piece_max_rise=0.25, mask_piece_min_area=100)),
+        robust_preset().robust, mask_piece_fraction=0.02, mask_upright_piece_fraction=0.0)),
+    "new+upright": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, mask_piece_fraction=0.2, mask_upright_piece_fraction=0.02)),
     # robust as of 7ce97ee (pieces of 20 % of the largest, any shape), the baseline of the above.
     "new-pieces0.2": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, mask_piece_fraction=0.2, mask_piece_min_height=0.0,
-        mask_piece_max_rise=None)),
-    # ... and a side edge cut where half the mask's rows end at a nearer car on that side.
-    "new+upright+outline": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, mask_piece_fraction=0.02, mask_piece_min_height=0.35,
-        mask_piece_max_rise=0.25, mask_piece_min_area=100, cut_outline_share=0.5)),
+        robust_preset().robust, mask_piece_fraction=0.2, mask_upright_piece_fraction=0.0)),
     "new-nofill": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, track_fill_window=0, near_yaw_hypotheses=0)),
     "new+pieces": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(

@@ -16,7 +16,7 @@ import box_scene
 from box_scene import one_thread  # noqa: F401  (fixture)
 from vsrd.autolabel.config import RobustConfig, fast_preset, paper_preset, robust_preset
 from vsrd.autolabel.run import optimise_and_score
-from vsrd.autolabel.targets import find_targets, refine_mask, visible_ids_by_frame
+from vsrd.autolabel.targets import UprightPieces, find_targets, refine_mask, visible_ids_by_frame
 from vsrd.autolabel.views import RefinedMasks, load_views
 from vsrd.data.kitti360 import read_kitti360
 
@@ -51,26 +51,28 @@ def _paint_pole(root, at: float) -> None:
         Image.fromarray(instance).save(path)
 
 
-def test_refine_mask_keeps_upright_pieces_that_reach_the_car_bottom_only():
-    """``min_piece_height`` / ``max_piece_rise``: the end of a car behind a trunk (a vertical
-    slice down to the wheels) is kept; a neighbour's thin sliver and a piece ending high above
-    the car's bottom are dropped, each by its own rule, though both are above the area floor."""
+def test_upright_pieces_are_the_cars_own_end_not_slivers_or_high_pieces():
+    """``UprightPieces``: below ``mask_piece_fraction``, the end of a car behind a trunk (a
+    vertical slice down to the wheels) is kept; a neighbour's thin sliver, a piece ending high
+    above the car's bottom and a piece under the area floor are dropped, each by its own rule."""
     mask = np.zeros((40, 90), bool)
-    mask[10:30, 20:60] = True  # the largest piece: rows 10-29 (20 rows), 800 px
+    mask[10:30, 20:60] = True  # the largest piece: rows 10-29 (20 rows)
     mask[16:30, 5:15] = True  # the car's end behind a trunk: 14 rows down to row 29
     mask[27:30, 66:86] = True  # a sliver along the bottom: 3 rows
     mask[0:12, 62:65] = True  # a tall piece ending at row 11, 18 rows above the bottom
     end, sliver, high = (20, 8), (28, 80), (5, 63)
-    both = refine_mask(mask, 0.02, min_piece_height=0.35, max_piece_rise=0.25)
-    assert both[end] and not both[sliver] and not both[high]
-    height_only = refine_mask(mask, 0.02, min_piece_height=0.35)
-    assert height_only[end] and not height_only[sliver] and height_only[high]
-    rise_only = refine_mask(mask, 0.02, max_piece_rise=0.25)
-    assert rise_only[end] and rise_only[sliver] and not rise_only[high]
+    rule = UprightPieces(0.02, min_height=0.35, max_rise=0.25, min_area=0)
+    kept = refine_mask(mask, 0.2, rule)
+    assert kept[end] and not kept[sliver] and not kept[high]
+    assert refine_mask(mask, 0.2, dataclasses.replace(rule, min_height=0))[sliver], "height rule"
+    assert refine_mask(mask, 0.2, dataclasses.replace(rule, max_rise=1))[high], "rise rule"
+    assert not refine_mask(mask, 0.2, dataclasses.replace(rule, min_area=150))[end], "117 px < 150"
     anything = refine_mask(mask, 0.02)
     assert anything[end] and anything[sliver] and anything[high], "no shape rule: all kept"
-    assert not refine_mask(mask, 0.02, 0.35, 0.25, min_piece_area=150)[end], "140 px < 150 px"
-    assert refine_mask(mask, 0.02, 0.35, 0.25, min_piece_area=100)[end]
+    assert not refine_mask(mask, 0.2)[end], "off: the 0.2 fraction drops the end piece"
+    big = mask.copy()
+    big[0:12, 62:90] = True  # the high piece now a third of the largest's area: any shape kept
+    assert refine_mask(big, 0.2, rule)[high]
 
 
 @pytest.fixture(scope="module")
@@ -99,16 +101,12 @@ def test_a_car_behind_a_pole_keeps_its_whole_mask_box(pole_scene):
     assert bool((widths[0.2] > 1.8 * widths[0.0]).all()), "off: about half the car's width"
 
 
-UPRIGHT_PIECES = dict(min_piece_fraction=0.02, min_piece_height=0.35, max_piece_rise=0.25,
-                      min_piece_area=100)
-"""The upright-piece rule (``RobustConfig.mask_piece_*``) measured on both bench streets."""
-
-
-def test_upright_pieces_keep_the_small_end_piece_a_trunk_cuts_off(tmp_path):
+def test_robust_keeps_the_small_end_piece_a_trunk_cuts_off(tmp_path):
     """A trunk in front of one end of a car cuts off a piece of a few percent of the mask (the
-    second street's parked cars behind its trees: 2-20 % of the largest piece); the upright
-    rule keeps it, so the mask box spans the whole car, where a 0.2 fraction drops it (and put
-    the fitted box a metre deep on that street: bench/autolabel_robust.md)."""
+    second street's parked cars behind its trees: 2-20 % of the largest piece); ``robust``'s
+    upright-piece rule keeps it, so the mask box spans the whole car, where the 0.2 fraction
+    alone drops it (and put the fitted box a metre deep on that street:
+    bench/autolabel_robust.md)."""
     whole = read_kitti360(box_scene.write_box_scene(tmp_path / "whole"), box_scene.SEQUENCE)
     config = box_scene.scene_config()
     frames = [f for f in whole.frame_indices if CAR in whole.instances(f, config.targets.class_name)]
@@ -118,7 +116,7 @@ def test_upright_pieces_keep_the_small_end_piece_a_trunk_cuts_off(tmp_path):
     _paint_pole(root, 0.15)
     cut = read_kitti360(root, box_scene.SEQUENCE)
     fifth = RefinedMasks(cut, config.targets.class_name, 0.2)
-    upright = RefinedMasks(cut, config.targets.class_name, **UPRIGHT_PIECES)
+    upright = RefinedMasks.of_config(cut, dataclasses.replace(config, robust=robust_preset().robust))
     whole_width = [f for f in frames if np.ptp(upright(f)[CAR].box2d[::2]) >= widths_whole[f] - 1]
     # Near frames: the piece is over the area floor and the car's near end reaches its bottom.
     assert len(whole_width) >= 5, whole_width
@@ -151,3 +149,9 @@ def test_mask_pieces_are_on_in_robust_only():
     for preset in (paper_preset, fast_preset):
         assert preset().robust.mask_piece_fraction == 0.0
     assert robust_preset().robust.mask_piece_fraction == 0.2
+    assert RobustConfig().mask_upright_piece_fraction == 0.0
+    for preset in (paper_preset, fast_preset):
+        assert preset().robust.mask_upright_piece_fraction == 0.0
+    robust = robust_preset().robust
+    assert (robust.mask_upright_piece_fraction, robust.mask_upright_piece_min_height,
+            robust.mask_upright_piece_max_rise, robust.mask_upright_piece_min_area) == (0.02, 0.35, 0.25, 100)

@@ -221,6 +221,7 @@ def test_robust_preset_is_fast_plus_the_robust_pieces():
     assert robust.robust.cut_edge_px == 3 and robust.robust.confidence_cut_edges
     assert not robust.robust.edge_weights, "per-edge weights measured a loss (bench)"
     assert robust.robust.mask_piece_fraction == 0.2 and robust.robust.merge_overlap == 0.5
+    assert robust.robust.mask_upright_piece_fraction == 0.02, "trunk-cut ends kept (bench)"
     assert robust.robust.track_fill_any_frame and robust.robust.track_fill_window == 4
     assert robust.robust.confidence_view_reduction == "median"
     assert robust.losses.size_prior_weight == 0.0, "the size prior measured no Easy gain (bench)"

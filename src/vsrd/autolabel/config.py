@@ -326,18 +326,22 @@ class RobustConfig:
     piece of 2-20 % of the largest (the second bench street's parked cars), a speck of
     segmenter jitter is under 2 %; a sliver of a merged neighbour can be as large as a true
     end piece, hence the two shape rules below."""
-    mask_piece_min_height: float = 0.0
-    """With ``mask_piece_fraction``: a piece is kept only if its bounding box is at least this
-    fraction of the largest piece's height (a car's end behind an upright occluder is a
-    vertical slice of the car; a neighbour's sliver left by the mask head often is not)."""
-    mask_piece_max_rise: float | None = None
-    """With ``mask_piece_fraction``: a piece is kept only if its bottom row is at most this
-    fraction of the largest piece's height above the largest piece's bottom row (the car's own
-    end reaches down to about its wheels; a farther neighbour's piece ends higher). None: no limit."""
-    mask_piece_min_area: float = 0.0
-    """With ``mask_piece_fraction``: a piece is kept only if it has at least this many pixels
-    (contour area): below about 100 px a car's own end and a fragment of a merged neighbour
-    left by a 28x28 mask head look alike (the bench's segmenter masks: fragments of 9-90 px)."""
+    mask_upright_piece_fraction: float = 0.0
+    """Smaller pieces (at least this fraction of the largest piece's area, below
+    ``mask_piece_fraction``) kept too where they look like the car's own end behind an upright
+    occluder: a tree trunk in front of a car's end cuts off a piece of 2-20 % of the largest
+    (the second bench street's parked cars), while a fragment of a merged neighbour left by the
+    mask head can be as large, and segmenter jitter's specks are under 2 %; so such a piece
+    must also pass the shape rules below (:class:`vsrd.autolabel.targets.UprightPieces`). Larger
+    pieces keep ``mask_piece_fraction``'s rule whatever their shape (a piece whose bottom a
+    nearer car hides is still the car). 0 = off."""
+    mask_upright_piece_min_height: float = 0.35
+    """Such a piece's bounding box is at least this fraction of the largest piece's height."""
+    mask_upright_piece_max_rise: float = 0.25
+    """Such a piece's bottom row is at most this fraction of the largest piece's height above
+    the largest piece's bottom row (a farther neighbour's piece ends higher)."""
+    mask_upright_piece_min_area: float = 100.0
+    """Such a piece has at least this many pixels (the bench's segmenter fragments: 9-90 px)."""
     edge_weights: bool = False
     """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
     edge's weight comes from that edge's residual against the instance's median residual of the
@@ -350,13 +354,6 @@ class RobustConfig:
     bottom is lower in the image (nearer, on a flat road), is a bound, not a value, for the
     projection loss: the box may reach beyond it (behind the occluder) at no cost, only falling
     short of it costs (:func:`bounded_mask_boxes`). 0 = off (released code: every edge a value)."""
-    cut_outline_share: float = 0.0
-    """With ``cut_edge_px``: a left or right mask box edge is also cut when at least this share
-    of all the mask's rows end on that side at a nearer car (within ``cut_edge_px``), wherever
-    their extreme pixel lies: a car whose end is hidden behind a nearer car's sloping roof or
-    bonnet shows its own roof's end at the box edge, touching nothing, while the rows below end
-    at the occluder (:func:`vsrd.autolabel.robust.mask_edge_cuts`). 0 = off (only the rows
-    whose extreme pixel is on the box edge count)."""
     border_cut_bounds: bool = False
     """The top and bottom edges of a mask box touching the left or right image border are
     bounds as cut edges are (:func:`vsrd.autolabel.views.side_border_cuts`): the clipped box of
@@ -715,7 +712,10 @@ def robust_preset() -> AutolabelConfig:
     99.5 -> 99.1; the preset itself, motion model on, 89.5 over five draws against exact
     96.8, 83.3 -> 89.0 on the three draws measured before), and a car most of whose targets
     find it parked labeled parked in every frame (``track_fusion_moving_vote=0.5``: the preset,
-    five draws, 89.5 -> 90.9).
+    five draws, 89.5 -> 90.9), and a car's end cut off by a tree trunk kept where the piece
+    looks like one (``mask_upright_piece_fraction=0.02``: second street exact 85.9 -> 95.5,
+    segmenter + pose 55.6 -> 72.5, pose 66.4 -> 86.2; bench street unchanged but for one
+    draw, 83.8 -> 76.4).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -725,7 +725,8 @@ def robust_preset() -> AutolabelConfig:
         max_mask_gap=2, confidence="view-consistency", relink_max_gap=3, split_max_gap=2,
         cut_edge_px=3, track_fill_window=4, track_fill_min_views=4,
         near_yaw_hypotheses=4, near_yaw_depth=10.0, near_yaw_margin=0.1,
-        mask_piece_fraction=0.2, merge_overlap=0.5, track_fill_any_frame=True,
+        mask_piece_fraction=0.2, mask_upright_piece_fraction=0.02, merge_overlap=0.5,
+        track_fill_any_frame=True,
         confidence_view_reduction="median", track_fusion="medoid-masks", min_sources=8,
         track_fusion_moving_vote=0.5,
     ))

@@ -184,7 +184,6 @@ def edge_weighted_projection(
 
 def mask_edge_cuts(
     mask: np.ndarray, box: tuple[float, float, float, float], occluders: np.ndarray, reach_px: int,
-    outline_share: float = 0.0,
 ) -> np.ndarray:
     """Which edges ``(x1, y1, x2, y2)`` of a mask's tight box are cut by ``occluders``: of the
     rows (for x1 / x2) or columns (for y1 / y2) whose extreme mask pixel lies on the box edge
@@ -194,11 +193,6 @@ def mask_edge_cuts(
     Args:
         mask: (H, W) bool, one instance; ``box`` its tight box (pixel centres, inclusive).
         occluders: (H, W) bool, the pixels of the nearer cars' masks.
-        outline_share: > 0: a left or right edge is also cut when at least this share of all
-            the mask's rows end on that side at an occluder (within ``reach_px``), wherever
-            their extreme pixel lies (``RobustConfig.cut_outline_share``): a car whose end is
-            hidden behind a nearer car's sloping roof or bonnet shows its own roof's end at the
-            box edge, touching nothing, while the rows below end at the occluder.
 
     Returns:
         (4,) bool.
@@ -210,9 +204,6 @@ def mask_edge_cuts(
     >>> o[:] = False; o[6:8, 0:5] = True                      # only the bottom-left corner
     >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2).tolist()
     [False, False, False, False]
-    >>> m[4:6, 4:6] = False; o[:] = False; o[4:8, 2:6] = True  # a roof slope hides the left end
-    >>> mask_edge_cuts(m, (4, 2, 7, 5), o, 2).tolist(), mask_edge_cuts(m, (4, 2, 7, 5), o, 2, 0.5).tolist()
-    ([False, False, False, False], [True, False, False, False])
     """
     cuts = np.zeros(4, dtype=bool)
     if reach_px <= 0 or not mask.any() or not occluders.any():
@@ -230,17 +221,15 @@ def mask_edge_cuts(
         else:
             extreme = size - 1 - np.argmax(lines[:, ::-1], axis=1)
             bound, outward = (x2, y2)[edge - 2], 1
-        def ends_at_occluder(line: np.integer) -> bool:
+        on_edge = np.flatnonzero(present & (np.abs(extreme - bound) <= 1))
+        if not len(on_edge):
+            continue
+        hits = 0
+        for line in on_edge:
             low, high = sorted((extreme[line] + outward, extreme[line] + outward * reach_px))
             low, high = max(low, 0), min(high, size - 1)
-            return bool(low <= high and near[line, low:high + 1].any())
-
-        on_edge = np.flatnonzero(present & (np.abs(extreme - bound) <= 1))
-        if len(on_edge):
-            cuts[edge] = 2 * sum(map(ends_at_occluder, on_edge)) >= len(on_edge)
-        if not cuts[edge] and along_rows and outline_share > 0:
-            rows = np.flatnonzero(present)
-            cuts[edge] = sum(map(ends_at_occluder, rows)) >= outline_share * len(rows)
+            hits += bool(low <= high and near[line, low:high + 1].any())
+        cuts[edge] = 2 * hits >= len(on_edge)
     return cuts
 
 

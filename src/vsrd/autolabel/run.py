@@ -116,8 +116,7 @@ def optimise_and_score(
                        with_sdfs=config.losses.use_silhouette, masks=masks,
                        fill_under_body=config.robust.fill_under_body,
                        cut_edge_px=config.robust.cut_edge_px,
-                       border_cut_bounds=config.robust.border_cut_bounds,
-                       cut_outline_share=config.robust.cut_outline_share)
+                       border_cut_bounds=config.robust.border_cut_bounds)
     boxes = optimise_target(views, config, device, on_log=on_log)
     del views
     corrections = boxes.pose_corrections if config.robust.pose_correction_group else None
@@ -132,8 +131,7 @@ def optimise_and_score(
                                masks=masks, cut_edge_px=config.robust.cut_edge_px
                                if config.robust.confidence_cut_edges else 0,
                                border_cut_bounds=config.robust.border_cut_bounds
-                               and config.robust.confidence_cut_edges,
-                               cut_outline_share=config.robust.cut_outline_share)
+                               and config.robust.confidence_cut_edges)
         all_views = with_corrections(all_views, corrections)
         confidence = score_view_consistency(boxes.centre, boxes.size, boxes.yaw,
                                             boxes.instance_ids, all_views, config)

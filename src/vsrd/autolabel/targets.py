@@ -29,6 +29,7 @@ Pipeline, all on 2D instance masks only (never 3D ground truth):
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -84,9 +85,39 @@ class SkippedTarget:
     reason: str
 
 
+@dataclass(frozen=True)
+class UprightPieces:
+    """Smaller pieces of a split mask kept when they look like the car's own end behind an
+    upright occluder (a pole, a tree trunk): :func:`refine_mask`'s second rule
+    (``RobustConfig.mask_upright_piece_*``; fractions of the largest piece's area or height).
+
+    Attributes:
+        fraction: a piece of at least this fraction of the largest piece's area counts.
+        min_height: its bounding box is at least this fraction of the largest piece's height
+            (a car's end is a vertical slice of the car; a neighbour's sliver often is not).
+        max_rise: its bottom row is at most this fraction of the largest piece's height above
+            the largest piece's bottom row (the car's own end reaches down to about its wheels).
+        min_area: it has at least this many pixels (contour area): below it a car's own end and
+            a neighbour's fragment left by a low-resolution mask head look alike.
+    """
+
+    fraction: float
+    min_height: float = 0.35
+    max_rise: float = 0.25
+    min_area: float = 100.0
+
+    def keeps(self, piece: np.ndarray, largest: np.ndarray) -> bool:
+        """Whether contour ``piece`` is kept beside contour ``largest`` (both ``cv2`` contours)."""
+        _, top, _, height = cv2.boundingRect(largest)
+        _, piece_top, _, piece_height = cv2.boundingRect(piece)
+        rise = (top + height) - (piece_top + piece_height)
+        area = cv2.contourArea(piece)
+        return (area >= max(self.fraction * cv2.contourArea(largest), self.min_area)
+                and piece_height >= self.min_height * height and rise <= self.max_rise * height)
+
+
 def refine_mask(
-    mask: np.ndarray, min_piece_fraction: float = 0.0, min_piece_height: float = 0.0,
-    max_piece_rise: float | None = None, min_piece_area: float = 0.0,
+    mask: np.ndarray, min_piece_fraction: float = 0.0, upright: UprightPieces | None = None,
 ) -> np.ndarray:
     """The largest external contour of a binary mask, filled (holes closed, specks dropped).
 
@@ -98,16 +129,8 @@ def refine_mask(
             all its pieces, so its mask box spans the whole car
             (``RobustConfig.mask_piece_fraction``).
             0: the largest contour only (released code).
-        min_piece_height: a kept piece's bounding box is at least this fraction of the largest
-            piece's height (``RobustConfig.mask_piece_min_height``): a car's end cut off by an
-            upright occluder is a vertical slice of the car, a neighbour's sliver is not.
-        max_piece_rise: a kept piece's bottom row is at most this fraction of the largest
-            piece's height above the largest piece's bottom row (``RobustConfig.
-            mask_piece_max_rise``): the car's own end reaches down to about its wheels. None:
-            no limit.
-        min_piece_area: a kept piece has at least this many pixels (contour area;
-            ``RobustConfig.mask_piece_min_area``): below it a car's own end and a neighbour's
-            fragment left by the mask head look alike.
+        upright: smaller pieces kept too where they pass its shape rules
+            (:class:`UprightPieces`); None: none.
 
     Returns:
         (H, W) bool; all False for an empty mask.
@@ -116,19 +139,9 @@ def refine_mask(
     refined = np.zeros(mask.shape, dtype=np.uint8)
     if contours:
         largest = max(contours, key=cv2.contourArea)
-        kept = [largest]
-        if min_piece_fraction > 0:
-            floor = max(min_piece_fraction * cv2.contourArea(largest), min_piece_area)
-            _, top, _, height = cv2.boundingRect(largest)
-            bottom = top + height - 1
-
-            def is_part(contour: np.ndarray) -> bool:
-                _, piece_top, _, piece_height = cv2.boundingRect(contour)
-                rise = bottom - (piece_top + piece_height - 1)
-                return (cv2.contourArea(contour) >= floor and piece_height >= min_piece_height * height
-                        and (max_piece_rise is None or rise <= max_piece_rise * height))
-
-            kept = [c for c in contours if c is largest or is_part(c)]
+        floor = min_piece_fraction * cv2.contourArea(largest) if min_piece_fraction > 0 else math.inf
+        kept = [c for c in contours if c is largest or cv2.contourArea(c) >= floor
+                or (upright is not None and upright.keeps(c, largest))]
         cv2.drawContours(refined, kept, -1, color=1, thickness=cv2.FILLED)
     return refined.astype(bool)
 
@@ -157,14 +170,13 @@ def is_large_enough(instance: Instance, config: TargetConfig) -> bool:
 
 def refined_instances(
     sequence: Sequence, frame: int, class_name: str, min_piece_fraction: float = 0.0,
-    min_piece_height: float = 0.0, max_piece_rise: float | None = None, min_piece_area: float = 0.0,
+    upright: UprightPieces | None = None,
 ) -> dict[int, Instance]:
     """Every non-empty refined instance of ``class_name`` in one frame (no size limits); the
-    piece options as :func:`refine_mask`'s."""
+    piece rules as :func:`refine_mask`'s."""
     result = {}
     for instance_id, instance in sequence.instances(frame, class_name).items():
-        mask = refine_mask(instance.mask, min_piece_fraction, min_piece_height, max_piece_rise,
-                           min_piece_area)
+        mask = refine_mask(instance.mask, min_piece_fraction, upright)
         box = tight_box(mask)
         if box is not None:
             result[instance_id] = Instance(instance_id, instance.class_name, mask, box)

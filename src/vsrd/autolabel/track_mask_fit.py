@@ -71,8 +71,7 @@ class TrackMaskFit:
         views = load_views(self.sequence, target, tuple(frames), self.config.targets, with_sdfs=False,
                            masks=self.masks,
                            cut_edge_px=robust.cut_edge_px if robust.confidence_cut_edges else 0,
-                           border_cut_bounds=robust.border_cut_bounds and robust.confidence_cut_edges,
-                           cut_outline_share=robust.cut_outline_share)
+                           border_cut_bounds=robust.border_cut_bounds and robust.confidence_cut_edges)
         self.masks.forget_before(frames[0])
         centre = np.array([b.reference_centre for b in boxes], dtype=np.float64)
         size = np.array([b.size_lhw for b in boxes], dtype=np.float64)

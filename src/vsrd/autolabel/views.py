@@ -29,7 +29,7 @@ from vsrd.autolabel.config import AutolabelConfig, TargetConfig
 from vsrd.autolabel.rays import stack_instance_sdfs, visibility
 from vsrd.autolabel.robust import fill_under_body as fill_gap
 from vsrd.autolabel.robust import mask_edge_cuts as edge_cuts
-from vsrd.autolabel.targets import Target, passes_limits, refined_instances
+from vsrd.autolabel.targets import Target, UprightPieces, passes_limits, refined_instances
 from vsrd.data.sequence import DataError, Instance, Sequence
 from vsrd.geometry import gravity_alignment
 
@@ -85,31 +85,33 @@ class TargetViews:
 class RefinedMasks:
     """Refined instances (:func:`~vsrd.autolabel.targets.refined_instances`) per frame,
     computed on first use and kept: one per target labeling, so each frame is refined once.
-    ``min_piece_fraction``, ``min_piece_height``, ``max_piece_rise``, ``min_piece_area``: keep the
-    pieces of a mask
-    split by a thin occluder (:func:`~vsrd.autolabel.targets.refine_mask`;
-    ``RobustConfig.mask_piece_*``); :meth:`of_config` reads them from a configuration."""
+    ``min_piece_fraction``, ``upright``: keep the pieces of a mask split by a thin occluder
+    (:func:`~vsrd.autolabel.targets.refine_mask`; ``RobustConfig.mask_piece_fraction``,
+    ``mask_upright_piece_*``); :meth:`of_config` reads them from a configuration."""
 
     def __init__(
         self, sequence: Sequence, class_name: str, min_piece_fraction: float = 0.0,
-        min_piece_height: float = 0.0, max_piece_rise: float | None = None, min_piece_area: float = 0.0,
+        upright: UprightPieces | None = None,
     ) -> None:
         self.sequence = sequence
         self.class_name = class_name
-        self.pieces = (min_piece_fraction, min_piece_height, max_piece_rise, min_piece_area)
+        self.min_piece_fraction = min_piece_fraction
+        self.upright = upright
         self._frames: dict[int, dict[int, Instance]] = {}
 
     @classmethod
     def of_config(cls, sequence: Sequence, config: AutolabelConfig) -> RefinedMasks:
         """The refined masks a run with ``config`` fits and scores its boxes on."""
         robust = config.robust
-        return cls(sequence, config.targets.class_name, robust.mask_piece_fraction,
-                   robust.mask_piece_min_height, robust.mask_piece_max_rise, robust.mask_piece_min_area)
+        upright = None if robust.mask_upright_piece_fraction <= 0 else UprightPieces(
+            robust.mask_upright_piece_fraction, robust.mask_upright_piece_min_height,
+            robust.mask_upright_piece_max_rise, robust.mask_upright_piece_min_area)
+        return cls(sequence, config.targets.class_name, robust.mask_piece_fraction, upright)
 
     def __call__(self, frame: int) -> dict[int, Instance]:
         if frame not in self._frames:
             self._frames[frame] = refined_instances(self.sequence, frame, self.class_name,
-                                                    *self.pieces)
+                                                    self.min_piece_fraction, self.upright)
         return self._frames[frame]
 
     def forget_before(self, frame: int) -> None:
@@ -158,7 +160,6 @@ def load_views(
     fill_under_body: bool = False,
     cut_edge_px: int = 0,
     border_cut_bounds: bool = False,
-    cut_outline_share: float = 0.0,
 ) -> TargetViews:
     """Masks, mask boxes and relative poses of ``frames`` for ``target``'s instances.
 
@@ -174,8 +175,6 @@ def load_views(
             many pixels (``mask_edge_cuts``; any refined car of the frame can occlude).
         border_cut_bounds: a mask box touching the left or right image border also has its top
             and bottom edges cut (:func:`side_border_cuts`), whatever ``cut_edge_px``.
-        cut_outline_share: with ``cut_edge_px``, the side edges' outline rule
-            (``mask_edge_cuts``' ``outline_share``; ``RobustConfig.cut_outline_share``).
     """
     masks = masks if masks is not None else RefinedMasks(sequence, config.class_name)
     target_pose = checked_pose(sequence, target.target_frame)
@@ -194,8 +193,7 @@ def load_views(
             if instance_id in instances:
                 boxes[view, column] = instances[instance_id].box2d
                 if cut_edge_px > 0:
-                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px,
-                                                         cut_outline_share)
+                    cuts[view, column] = nearer_car_cuts(masks(frame), instance_id, cut_edge_px)
                 if border_cut_bounds:
                     cuts[view, column] |= side_border_cuts(instances[instance_id].box2d,
                                                            sequence.image_size)
@@ -234,15 +232,12 @@ def side_border_cuts(box: tuple[float, float, float, float], image_size: tuple[i
     return np.array([False, touches, False, touches])
 
 
-def nearer_car_cuts(
-    instances: dict[int, Instance], instance_id: int, reach_px: int, outline_share: float = 0.0
-) -> np.ndarray:
+def nearer_car_cuts(instances: dict[int, Instance], instance_id: int, reach_px: int) -> np.ndarray:
     """(4,) bool: the edges of ``instance_id``'s mask box cut by the masks of the frame's other
-    cars whose box bottom is lower in the image (nearer on a flat road); ``outline_share`` as
-    :func:`~vsrd.autolabel.robust.mask_edge_cuts`'."""
+    cars whose box bottom is lower in the image (nearer on a flat road)."""
     own = instances[instance_id]
     occluders = [other.mask for i, other in instances.items()
                  if i != instance_id and other.box2d[3] > own.box2d[3]]
     if not occluders:
         return np.zeros(4, dtype=bool)
-    return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px, outline_share)
+    return edge_cuts(own.mask, own.box2d, np.logical_or.reduce(occluders), reach_px)
