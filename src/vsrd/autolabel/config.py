@@ -322,10 +322,7 @@ class RobustConfig:
     piece's (:func:`vsrd.autolabel.targets.refine_mask`); the mask box then spans the whole
     car instead of its largest piece, which put the box short, nearer and off sideways. The
     target planning (:func:`vsrd.autolabel.run.plan_targets`) reads the masks as before. 0 = off
-    (released code: the largest piece only). A tree trunk in front of a car's end cuts off a
-    piece of 2-20 % of the largest (the second bench street's parked cars), a speck of
-    segmenter jitter is under 2 %; a sliver of a merged neighbour can be as large as a true
-    end piece, hence the two shape rules below."""
+    (released code: the largest piece only). Smaller pieces: ``mask_upright_piece_fraction``."""
     mask_upright_piece_fraction: float = 0.0
     """Smaller pieces (at least this fraction of the largest piece's area, below
     ``mask_piece_fraction``) kept too where they look like the car's own end behind an upright
@@ -341,7 +338,8 @@ class RobustConfig:
     """Such a piece's bottom row is at most this fraction of the largest piece's height above
     the largest piece's bottom row (a farther neighbour's piece ends higher)."""
     mask_upright_piece_min_area: float = 100.0
-    """Such a piece has at least this many pixels (the bench's segmenter fragments: 9-90 px)."""
+    """Such a piece has at least this many pixels (most of the bench's segmenter fragments are
+    9-90 px)."""
     edge_weights: bool = False
     """The smooth-L1 part of the projection loss weighed per box *edge* (x1, y1, x2, y2): each
     edge's weight comes from that edge's residual against the instance's median residual of the
