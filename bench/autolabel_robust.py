@@ -170,7 +170,7 @@ CONFIGS = {
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
     # The lead's round of 2026-12-22 (late morning): robust keeping mask pieces down to 2 % of the
-    # largest, any shape; then pieces of 2-20 % only where upright (UprightPieces' defaults).
+    # largest, any shape; then pieces of 2-20 % only where upright (RobustConfig.mask_upright_piece_* defaults).
     "new+pieces0.02": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, mask_piece_fraction=0.02, mask_upright_piece_fraction=0.0)),
     "new+upright": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(

@@ -89,7 +89,8 @@ class SkippedTarget:
 class UprightPieces:
     """Smaller pieces of a split mask kept when they look like the car's own end behind an
     upright occluder (a pole, a tree trunk): :func:`refine_mask`'s second rule
-    (``RobustConfig.mask_upright_piece_*``; fractions of the largest piece's area or height).
+    (``RobustConfig.mask_upright_piece_*``, where the measured values are the defaults;
+    fractions of the largest piece's area or height).
 
     Attributes:
         fraction: a piece of at least this fraction of the largest piece's area counts.
@@ -102,9 +103,9 @@ class UprightPieces:
     """
 
     fraction: float
-    min_height: float = 0.35
-    max_rise: float = 0.25
-    min_area: float = 100.0
+    min_height: float
+    max_rise: float
+    min_area: float
 
     def keeps(self, piece: np.ndarray, largest: np.ndarray) -> bool:
         """Whether contour ``piece`` is kept beside contour ``largest`` (both ``cv2`` contours)."""
