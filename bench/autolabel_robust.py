@@ -99,7 +99,8 @@ DATA = {
     "segmenter+pose+drift": SynthConfig(progress=False, **SEGMENTER, **POSE_NOISE, **DRIFT),
     # The same scene with other noise draws (``noise_seed``; the plain names are noise seed 0):
     **{f"{name}@{seed}": SynthConfig(progress=False, noise_seed=seed, **noise)
-       for name, noise in (("pose", POSE_NOISE), ("segmenter+pose", {**SEGMENTER, **POSE_NOISE}))
+       for name, noise in (("pose", POSE_NOISE), ("segmenter+pose", {**SEGMENTER, **POSE_NOISE}),
+                           ("segmenter", SEGMENTER))
        for seed in NOISE_SEEDS},
     # The segmenter noise one component at a time (exact data + that component, its preset value):
     "seg-head": SynthConfig(progress=False, mask_head_resolution=SEGMENTER["mask_head_resolution"]),
@@ -166,6 +167,9 @@ def fill_yaw_with(**parts) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
+    # The lead's round of 2026-12-22 afternoon: fused parked cars labeled over their track's span.
+    "new+span": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, track_fusion_fill_span=True)),
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),

@@ -15,7 +15,7 @@ import autolabel_robust as bench  # noqa: E402
 
 
 def test_noise_seed_data_sets_differ_from_their_base_only_in_the_noise_seed() -> None:
-    for base in ("pose", "segmenter+pose"):
+    for base in ("pose", "segmenter+pose", "segmenter"):
         assert bench.DATA[base].noise_seed is None
         for seed in bench.NOISE_SEEDS:
             other = bench.DATA[f"{base}@{seed}"]
@@ -62,3 +62,12 @@ def test_gap_rows_pair_each_data_set_with_exact_and_spread_over_noise_seeds() ->
     assert (base, config, seeds) == ("segmenter+pose", "c", 3)
     assert (mean, low, high) == pytest.approx((89.0, 84.0, 93.0))
     assert (gap, gap_low, gap_high) == pytest.approx((11.0, 7.0, 16.0))
+
+
+def test_the_per_car_cell_counts_hits_and_unpaired_frames() -> None:
+    import autolabel_robust_percar as percar
+
+    pairs = [(10, 0.7), (11, 0.4), (12, percar.UNPAIRED), (14, percar.UNPAIRED), (15, 0.5)]
+    assert percar.cell(pairs) == "2/5 0.32 u2@12-14"
+    assert percar.cell([(3, 0.9)]) == "1/1 0.90 u0"
+    assert percar.cell([]) == "-"
