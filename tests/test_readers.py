@@ -120,6 +120,21 @@ def test_image_size_disagreeing_with_calibration_is_rejected(root):
         sequence.image(2)
 
 
+def test_an_instance_map_rewritten_in_place_is_read_anew(root):
+    """The decoded maps are cached by file version, not by path alone: a map rewritten inside
+    one process (a repaired track, a rerun of a generator) is not read stale."""
+    import os
+
+    path = root / "data_2d_semantics" / "train" / fixture.SEQUENCE / "image_00" / "instance" / "0000000002.png"
+    sequence = read_kitti360(root, fixture.SEQUENCE)
+    assert list(sequence.instances(2)) == [26005]
+    ids = np.asarray(Image.open(path)).astype(np.uint16)
+    Image.fromarray(np.where(ids == 26005, 26009, ids).astype(np.uint16)).save(path)
+    stamp = path.stat().st_mtime_ns + 1_000_000_000  # a clock too coarse to tell the writes apart
+    os.utime(path, ns=(stamp, stamp))
+    assert list(read_kitti360(root, fixture.SEQUENCE).instances(2)) == [26009]
+
+
 def test_corrupt_instance_png_names_the_file(root):
     path = root / "data_2d_semantics" / "train" / fixture.SEQUENCE / "image_00" / "instance" / "0000000003.png"
     path.write_bytes(b"not a png")

@@ -129,8 +129,10 @@ class Sequence:
         return np.asarray(image.convert("RGB"))
 
     def instance_ids(self, index: int) -> tuple[np.ndarray, dict[int, str]]:
-        """(H, W) int64 instance ids (0 = none) of a frame and the class of each id."""
-        return _decoded_instances(self.frame(index).instance_path, self.image_size, self.decode_instances)
+        """(H, W) int64 instance ids (0 = none) of a frame and the class of each id (decoded once
+        per file version: a map rewritten in place is read anew)."""
+        path = self.frame(index).instance_path
+        return _decoded_instances(path, _file_version(path), self.image_size, self.decode_instances)
 
     def instances(self, index: int, class_name: str | None = CAR) -> dict[int, Instance]:
         """The instances of a frame (of one class, or all with ``class_name=None``), by id."""
@@ -167,10 +169,21 @@ def _open_image(path: Path) -> Image.Image:
     return image
 
 
+def _file_version(path: Path) -> tuple[int, int] | None:
+    """``(mtime_ns, size)`` of a file, the cache key's part that changes when it is rewritten;
+    None for a missing one (the decoder then raises its own error)."""
+    try:
+        status = path.stat()
+    except OSError:
+        return None
+    return status.st_mtime_ns, status.st_size
+
+
 @functools.lru_cache(maxsize=64)
 def _decoded_instances(
-    path: Path, image_size: tuple[int, int], decode: InstanceDecoder
+    path: Path, version: tuple[int, int] | None, image_size: tuple[int, int], decode: InstanceDecoder
 ) -> tuple[np.ndarray, dict[int, str]]:
+    """The decoded instance map of ``path`` at ``version`` (:func:`_file_version`; only a key)."""
     decode_frame = getattr(decode, "decode_frame", None)  # a decoder that rasterises (COCO)
     if decode_frame is not None:
         ids, classes = decode_frame(path, image_size)
