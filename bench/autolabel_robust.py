@@ -167,9 +167,6 @@ def fill_yaw_with(**parts) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
-    # The lead's round of 2026-12-22 afternoon: fused parked cars labeled over their track's span.
-    "new+span": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
-        robust_preset().robust, track_fusion_fill_span=True)),
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
