@@ -167,6 +167,9 @@ def fill_yaw_with(**parts) -> AutolabelConfig:
 CONFIGS = {
     "old": fast_with(),
     "new": robust_preset,
+    # The lead's round of 2026-12-22 afternoon: the track fill from 3 views within 6 frames.
+    "new+fill3w6": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, track_fill_min_views=3, track_fill_window=6)),
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
