@@ -171,7 +171,8 @@ def _open_image(path: Path) -> Image.Image:
 
 def _file_version(path: Path) -> tuple[int, int] | None:
     """``(mtime_ns, size)`` of a file, the cache key's part that changes when it is rewritten;
-    None for a missing one (the decoder then raises its own error)."""
+    None for a missing one (the decoder then raises its own error) and for a COCO frame
+    (``instances.json/<frame>``: its decoder parsed the JSON when the folder was read)."""
     try:
         status = path.stat()
     except OSError:
