@@ -88,8 +88,8 @@ class SkippedTarget:
 @dataclass(frozen=True)
 class UprightPieces:
     """Smaller pieces of a split mask kept when they look like the car's own end behind an
-    upright occluder (a pole, a tree trunk): :func:`refine_mask`'s second rule
-    (``RobustConfig.mask_upright_piece_*``, where the measured values are the defaults;
+    upright occluder (a pole, a tree trunk): :func:`refine_mask`'s second rule (the values
+    come from ``RobustConfig.mask_upright_piece_*``, whose defaults are the measured ones;
     fractions of the largest piece's area or height).
 
     Attributes:
