@@ -57,7 +57,7 @@ from vsrd.autolabel.run import (
     label_path,
     label_target,
     plan_targets,
-    relinked,
+    as_labeled,
     select_targets,
     target_record_path,
     targets_of,
@@ -173,6 +173,9 @@ CONFIGS = {
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
+    # Poses smoothed along the drive (local quadratic over 12 or 6 frames each side).
+    **{f"new+smooth{k}": (lambda k=k: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, pose_smoothing_frames=k))) for k in (6, 12)},
     # The lead's round of 2026-12-22 (late morning): robust keeping mask pieces down to 2 % of the
     # largest, any shape; then pieces of 2-20 % only where upright (RobustConfig.mask_upright_piece_* defaults).
     "new+pieces0.02": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
@@ -489,8 +492,8 @@ def run_config(
     if label:
         targets, skipped = plan_targets(sequence, config, shard=shard, max_targets=count, spread=True)
     else:
-        if relinked(sequence, config) is not sequence:  # the ids its plan reads (repaired tracks)
-            ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
+        if as_labeled(sequence, config) is not sequence:  # the ids its plan reads (repaired tracks)
+            ids = visible_ids_by_frame(as_labeled(sequence, config), config.targets)
         planned, skipped = targets_of(ids, config, sequence.name)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
@@ -609,8 +612,8 @@ def main() -> None:
             if not frames:
                 print(f"{data} {name}: no target finished yet", flush=True)
                 continue
-            ids_read = all_ids if relinked(sequence, config) is sequence else visible_ids_by_frame(
-                relinked(sequence, config), fast_preset().targets)  # the ids its plan reads
+            ids_read = all_ids if as_labeled(sequence, config) is sequence else visible_ids_by_frame(
+                as_labeled(sequence, config), fast_preset().targets)  # the ids its plan reads
             planned, _ = targets_of(ids_read, config, sequence.name)
             truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])

@@ -514,6 +514,12 @@ class RobustConfig:
     """Split pieces joined back before planning (:func:`vsrd.autolabel.tracks.split_repairs`):
     an id of at most 2 frames joins the car whose box, interpolated from its masks within this
     many frames, it completes; 0 = off."""
+    pose_smoothing_frames: int = 0
+    """The poses smoothed along the drive before labeling (:mod:`vsrd.autolabel.pose_smoothing`):
+    each frame's camera centre and rotation replaced by a local quadratic fit in time over this
+    many frames on each side, so per-frame odometry jitter shrinks (about threefold at 12) while
+    a smooth drive stays as it is; planning, the loop, the labels' camera frames and the fusion
+    use the smoothed poses. 0 = the poses as given (released code)."""
     pose_correction: bool = False
     """Each source view's pose gets a small rigid correction (axis-angle + translation in its
     camera frame, zero at the start) optimised with the boxes under a Gaussian penalty

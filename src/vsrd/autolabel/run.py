@@ -48,6 +48,7 @@ from vsrd.autolabel.outputs import (  # noqa: F401  (paths stay importable from 
 )
 from vsrd.autolabel.motion_confidence import ground_contact_confidence
 from vsrd.autolabel.pose_correction import with_corrections
+from vsrd.autolabel.pose_smoothing import smooth_sequence_poses
 from vsrd.autolabel.scoring import project_group, score_boxes
 from vsrd.autolabel.targets import (
     SkippedTarget,
@@ -107,10 +108,11 @@ def optimise_and_score(
     """The route of one target: views (masks refined once per frame) -> the loop -> one
     projection into the group -> confidence and labels -> record. Writes nothing. With
     ``config.robust.relink_max_gap`` the masks are read with id switches relinked
-    (:func:`~vsrd.autolabel.tracks.relink_sequence`), as :func:`plan_targets` plans them. With
+    (:func:`~vsrd.autolabel.tracks.relink_sequence`), as :func:`plan_targets` plans them, and
+    with ``pose_smoothing_frames`` the poses smoothed (:func:`as_labeled`). With
     ``config.robust.mask_piece_fraction`` the views' (optimisation and scoring) masks keep the
     pieces of a car split by a thin occluder; the plan reads the masks as before."""
-    sequence = relinked(sequence, config)
+    sequence = as_labeled(sequence, config)
     masks = RefinedMasks.of_config(sequence, config)
     views = load_views(sequence, target, target.view_frames, config.targets,
                        with_sdfs=config.losses.use_silhouette, masks=masks,
@@ -195,13 +197,15 @@ def select_targets(
     return [mine[i] for i in spread_evenly(list(range(len(mine))), max_targets)] if max_targets else []
 
 
-def relinked(sequence: Sequence, config: AutolabelConfig) -> Sequence:
-    """``sequence`` read with its id switches relinked (``config.robust.relink_max_gap``) and
-    split pieces joined (``split_max_gap``) and merged neighbours split (``merge_max_gap``)
-    (:func:`vsrd.autolabel.tracks.relink_sequence`),
-    else itself."""
+def as_labeled(sequence: Sequence, config: AutolabelConfig) -> Sequence:
+    """``sequence`` as labeling reads it: its poses smoothed along the drive
+    (``config.robust.pose_smoothing_frames``, :mod:`vsrd.autolabel.pose_smoothing`), then its id
+    switches relinked (``relink_max_gap``), split pieces joined (``split_max_gap``) and merged
+    neighbours split (``merge_max_gap``) (:func:`vsrd.autolabel.tracks.relink_sequence`); itself
+    when all are off. Planning, the loop, the labels' camera frames and the fusion all read this."""
     robust = config.robust
-    return relink_sequence(sequence, config.targets.class_name, robust.relink_max_gap,
+    smoothed = smooth_sequence_poses(sequence, robust.pose_smoothing_frames)
+    return relink_sequence(smoothed, config.targets.class_name, robust.relink_max_gap,
                            robust.relink_min_iou, robust.merge_max_gap, robust.split_max_gap)
 
 
@@ -213,7 +217,7 @@ def plan_targets(
     spread: bool = False,
 ) -> tuple[list[Target], list[tuple[int, str]]]:
     """This shard's targets (see :func:`select_targets`) and the groups skipped."""
-    ids = visible_ids_by_frame(relinked(sequence, config), config.targets)
+    ids = visible_ids_by_frame(as_labeled(sequence, config), config.targets)
     targets, skipped = targets_of(ids, config, sequence.name)
     mine = select_targets(targets, shard, max_targets, spread)
     return mine, [(s.target_frame, s.reason) for s in skipped]
@@ -292,7 +296,7 @@ def fuse_labels(sequence: Sequence, out: Path, config: AutolabelConfig) -> dict:
     asks (with ``"medoid-masks"`` each candidate scored on the car's masks over its track, read
     from the sequence as the plan reads it); returns the fusion summary."""
     robust = config.robust
-    mask_fit = (TrackMaskFit(relinked(sequence, config), config)
-                if robust.track_fusion == "medoid-masks" else None)
+    sequence = as_labeled(sequence, config)
+    mask_fit = TrackMaskFit(sequence, config) if robust.track_fusion == "medoid-masks" else None
     return fuse_sequence_labels(sequence, out, robust.track_fusion_confidence,
                                 config.optim.projection_near, mask_fit, robust.track_fusion_moving_vote)

@@ -10,7 +10,7 @@ which the car has a mask, projected by the recorded poses. A box a metre too dee
 fits the near frames of the track badly however well it fits its own target's views.
 
 Frames are read from the track-repaired sequence the targets were planned on
-(``run.relinked``), with the source views' mask limits; at most ``max_frames`` per car, spread
+(``run.as_labeled``), with the source views' mask limits; at most ``max_frames`` per car, spread
 evenly over its track, so a car seen for thousands of frames costs what one seen for 64 does.
 """
 
