@@ -173,9 +173,12 @@ CONFIGS = {
     # The lead's round of 2026-12-22 (second street): robust with per-view pose corrections.
     "new+posecorr": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_correction=True)),
-    # Poses smoothed along the drive (local quadratic over 12 or 6 frames each side).
+    # The lead's round of 2026-12-22 (14:30): poses smoothed along the drive (local quadratic over
+    # 12 or 6 frames each side); 12 is in robust since, so "new-smooth" is robust as it was before.
     **{f"new+smooth{k}": (lambda k=k: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, pose_smoothing_frames=k))) for k in (6, 12)},
+    "new-smooth": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, pose_smoothing_frames=0)),
     # The lead's round of 2026-12-22 (late morning): robust keeping mask pieces down to 2 % of the
     # largest, any shape; then pieces of 2-20 % only where upright (RobustConfig.mask_upright_piece_* defaults).
     "new+pieces0.02": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(

@@ -519,7 +519,9 @@ class RobustConfig:
     each frame's camera centre and rotation replaced by a local quadratic fit in time over this
     many frames on each side, so per-frame odometry jitter shrinks (about threefold at 12) while
     a smooth drive stays as it is; planning, the loop, the labels' camera frames and the fusion
-    use the smoothed poses. 0 = the poses as given (released code)."""
+    use the smoothed poses. A sharp turn's onset is bent (up to 0.8-1.9 degrees at 12, 0.1-0.5
+    at 6: ``bench/pose_smoothing.py``), so accurate poses want 0. 12 in ``robust``; 0 = the
+    poses as given (released code)."""
     pose_correction: bool = False
     """Each source view's pose gets a small rigid correction (axis-angle + translation in its
     camera frame, zero at the start) optimised with the boxes under a Gaussian penalty
@@ -719,7 +721,11 @@ def robust_preset() -> AutolabelConfig:
     five draws, 89.5 -> 90.9), and a car's end cut off by a tree trunk kept where the piece
     looks like one (``mask_upright_piece_fraction=0.02``: second street exact 85.9 -> 95.5,
     segmenter + pose 55.6 -> 72.5, pose 66.4 -> 86.2; bench street unchanged but for one
-    draw, 83.8 -> 76.4).
+    draw, 83.8 -> 76.4), and the poses smoothed along the drive (``pose_smoothing_frames=12``,
+    :mod:`vsrd.autolabel.pose_smoothing`: per-frame jitter about threefold smaller; pose noise
+    alone 96.5 / 85.3 -> 99.6 / 97.1 on two draws, segmenter + pose 89.5 -> 89.9 over five
+    draws against exact 96.8, unchanged; it bends a sharp turn's poses by up to 0.8-1.9
+    degrees where accurate poses need none: lower it or set 0 there).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -732,7 +738,7 @@ def robust_preset() -> AutolabelConfig:
         mask_piece_fraction=0.2, mask_upright_piece_fraction=0.02, merge_overlap=0.5,
         track_fill_any_frame=True,
         confidence_view_reduction="median", track_fusion="medoid-masks", min_sources=8,
-        track_fusion_moving_vote=0.5,
+        track_fusion_moving_vote=0.5, pose_smoothing_frames=12,
     ))
 
 
