@@ -27,6 +27,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from vsrd.autolabel.pose_smoothing import smoothed_cam_to_world
+from vsrd.data.synthetic_noise import perturbed_poses
 
 RATE = 10.0
 SETTINGS = ((6, 2), (8, 2), (12, 2), (12, 4))
@@ -73,14 +74,8 @@ def turn(speed: float, radius: float, ramp: float, seconds: float = 12.0):
 
 
 def jittered(poses: np.ndarray, metres: float, degrees: float, seed: int) -> np.ndarray:
-    rng = np.random.default_rng(seed)
-    out = poses.copy()
-    for i in range(len(poses)):
-        noise = np.eye(4)
-        noise[:3, :3] = Rotation.from_rotvec(np.radians(rng.normal(0, degrees, 3))).as_matrix()
-        noise[:3, 3] = rng.normal(0, metres, 3)
-        out[i] = poses[i] @ noise
-    return out
+    """The synthetic generator's per-frame pose noise (``vsrd synth --pose-noise``)."""
+    return perturbed_poses(poses, metres, degrees, np.random.default_rng(seed))
 
 
 def differences(poses: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -14,6 +14,7 @@ from vsrd.autolabel.config import RobustConfig, robust_preset
 from vsrd.autolabel.pose_smoothing import smooth_sequence_poses, smoothed_cam_to_world
 from vsrd.autolabel.run import as_labeled
 from vsrd.data.sequence import Frame, Sequence
+from vsrd.data.synthetic_noise import perturbed_poses
 
 
 def arc_drive(frames: int = 60, speed: float = 10.0, radius: float = 60.0, rate: float = 10.0):
@@ -33,14 +34,7 @@ def arc_drive(frames: int = 60, speed: float = 10.0, radius: float = 60.0, rate:
 
 def jittered(poses: np.ndarray, metres: float, degrees: float, seed: int = 0) -> np.ndarray:
     """Independent per-frame noise in each camera frame (as ``vsrd synth --pose-noise``)."""
-    rng = np.random.default_rng(seed)
-    out = poses.copy()
-    for i in range(len(poses)):
-        noise = np.eye(4)
-        noise[:3, :3] = Rotation.from_rotvec(np.radians(rng.normal(0, degrees, 3))).as_matrix()
-        noise[:3, 3] = rng.normal(0, metres, 3)
-        out[i] = poses[i] @ noise
-    return out
+    return perturbed_poses(poses, metres, degrees, np.random.default_rng(seed))
 
 
 def errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
