@@ -14,6 +14,7 @@ from vsrd.autolabel.outputs import label_path, target_record_path
 from vsrd.autolabel.run import label_sequence
 from vsrd.autolabel.track_fusion import PER_TARGET_LABELS, TrackBox, fuse_sequence_labels, medoid
 from vsrd.data.kitti360 import read_kitti360
+from vsrd.data.sequence import DataError
 from vsrd.data.kitti_labels import kitti_object_from_box, read_kitti_labels, write_kitti_labels
 
 GROUPS = {2: range(0, 6), 9: range(6, 13), 16: range(13, 20)}
@@ -257,3 +258,15 @@ def test_a_car_most_targets_find_parked_is_parked_in_every_frame(sequence, tmp_p
     for frame in GROUPS[9]:
         own = read_kitti_labels(label_path(out, sequence.name, frame, PER_TARGET_LABELS))
         assert _by_depth(read_kitti_labels(label_path(out, sequence.name, frame)))[-1] == _by_depth(own)[-1]
+
+
+def test_a_folder_fitted_with_other_pose_smoothing_is_not_fused_by_other_poses(tmp_path):
+    sequence = read_kitti360(scene.write_box_scene(tmp_path / "kitti360"), scene.SEQUENCE)
+    out = tmp_path / "out"
+    config = _fusion_config()
+    smoothing = dataclasses.replace(config, robust=dataclasses.replace(config.robust, pose_smoothing_frames=3))
+    assert label_sequence(sequence, out, smoothing, progress=False).labeled == 1
+    assert json.loads(target_record_path(out, scene.SEQUENCE, 9).read_text())["pose_smoothing_frames"] == 3
+    with pytest.raises(DataError, match="pose_smoothing_frames=3, but this run smooths the poses with 0"):
+        label_sequence(sequence, out, config, progress=False)  # resumed without smoothing
+    assert label_sequence(sequence, out, smoothing, progress=False).fused  # the same setting fuses

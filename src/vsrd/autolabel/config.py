@@ -520,8 +520,10 @@ class RobustConfig:
     many frames on each side, so per-frame odometry jitter shrinks (about threefold at 12) while
     a smooth drive stays as it is; planning, the loop, the labels' camera frames and the fusion
     use the smoothed poses. A sharp turn's onset is bent (up to 0.8-1.9 degrees at 12, 0.1-0.5
-    at 6: ``bench/pose_smoothing.py``), so accurate poses want 0. 12 in ``robust``; 0 = the
-    poses as given (released code)."""
+    at 6: ``bench/pose_smoothing.py``), so accurate poses want 0. The records say the setting,
+    and fusing a folder whose targets were fitted with another one is refused
+    (:func:`vsrd.autolabel.run.check_pose_smoothing`). 12 in ``robust``; 0 = the poses as given
+    (released code)."""
     pose_correction: bool = False
     """Each source view's pose gets a small rigid correction (axis-angle + translation in its
     camera frame, zero at the start) optimised with the boxes under a Gaussian penalty

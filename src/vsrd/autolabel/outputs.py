@@ -117,6 +117,8 @@ def target_record(
         **({} if boxes.unknown_views is None else {"track_outlier_views": {
             str(i): frames for i, frames in boxes.unknown_views.items()}}),
         **({} if boxes.pose_corrections is None else {"pose_corrections": boxes.pose_corrections}),
+        **({} if not config.robust.pose_smoothing_frames else {
+            "pose_smoothing_frames": config.robust.pose_smoothing_frames}),
         "aligned_to_camera": views.aligned_to_camera.double().cpu().tolist(),
         "boxes": [
             {

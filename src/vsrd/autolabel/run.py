@@ -291,11 +291,30 @@ def fuse_when_complete(sequence: Sequence, out: Path, config: AutolabelConfig,
     return True
 
 
+def check_pose_smoothing(out: Path, sequence_name: str, half_window: int) -> None:
+    """Raise :class:`DataError` when a finished target of ``out`` was fitted with another
+    ``pose_smoothing_frames`` than ``half_window`` (its record's field; absent = 0): fusion
+    carries every target's boxes by the poses of this run, so they must be the poses the fits
+    used (a folder resumed under a changed setting)."""
+    folder = target_record_path(out, sequence_name, 0).parent
+    for path in sorted(folder.glob("*.json")):
+        try:
+            used = int(json.loads(path.read_text()).get("pose_smoothing_frames", 0))
+        except (OSError, ValueError, AttributeError) as error:
+            raise DataError(f"{path}: not a readable target record ({error})") from None
+        if used != half_window:
+            raise DataError(
+                f"{path}: this target was fitted with robust.pose_smoothing_frames={used}, but this "
+                f"run smooths the poses with {half_window}; fusing would carry its boxes by other "
+                "poses. Label into a new output folder, or run with the setting it was labeled with.")
+
+
 def fuse_labels(sequence: Sequence, out: Path, config: AutolabelConfig) -> dict:
     """:func:`~vsrd.autolabel.track_fusion.fuse_sequence_labels` as ``config.robust.track_fusion``
     asks (with ``"medoid-masks"`` each candidate scored on the car's masks over its track, read
     from the sequence as the plan reads it); returns the fusion summary."""
     robust = config.robust
+    check_pose_smoothing(out, sequence.name, robust.pose_smoothing_frames)
     sequence = as_labeled(sequence, config)
     mask_fit = TrackMaskFit(sequence, config) if robust.track_fusion == "medoid-masks" else None
     return fuse_sequence_labels(sequence, out, robust.track_fusion_confidence,
