@@ -255,6 +255,8 @@ def label_sequence(
 
     out = Path(out)
     write_text_atomic(out / "config.json", json.dumps(config.to_dict(), indent=1))
+    if config.robust.track_fusion != "none":  # fail before hours of labeling, not after
+        check_pose_smoothing(out, sequence.name, config.robust.pose_smoothing_frames)
     plan, skipped = plan_targets(sequence, config)
     targets = select_targets(plan, shard, max_targets, spread)
     for frame, reason in skipped:
@@ -295,7 +297,8 @@ def check_pose_smoothing(out: Path, sequence_name: str, half_window: int) -> Non
     """Raise :class:`DataError` when a finished target of ``out`` was fitted with another
     ``pose_smoothing_frames`` than ``half_window`` (its record's field; absent = 0): fusion
     carries every target's boxes by the poses of this run, so they must be the poses the fits
-    used (a folder resumed under a changed setting)."""
+    used (a folder resumed under a changed setting). :func:`label_sequence` checks before it
+    labels anything too, when fusion is on."""
     folder = target_record_path(out, sequence_name, 0).parent
     for path in sorted(folder.glob("*.json")):
         try:
