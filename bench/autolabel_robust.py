@@ -495,8 +495,9 @@ def run_config(
     if label:
         targets, skipped = plan_targets(sequence, config, shard=shard, max_targets=count, spread=True)
     else:
-        if as_labeled(sequence, config) is not sequence:  # the ids its plan reads (repaired tracks)
-            ids = visible_ids_by_frame(as_labeled(sequence, config), config.targets)
+        read = as_labeled(sequence, config)
+        if read is not sequence:  # the ids its plan reads (repaired tracks)
+            ids = visible_ids_by_frame(read, config.targets)
         planned, skipped = targets_of(ids, config, sequence.name)
         targets = select_targets(planned, shard, count, spread=True)
     started = time.perf_counter()
@@ -615,8 +616,8 @@ def main() -> None:
             if not frames:
                 print(f"{data} {name}: no target finished yet", flush=True)
                 continue
-            ids_read = all_ids if as_labeled(sequence, config) is sequence else visible_ids_by_frame(
-                as_labeled(sequence, config), fast_preset().targets)  # the ids its plan reads
+            read = as_labeled(sequence, config)  # the ids its plan reads
+            ids_read = all_ids if read is sequence else visible_ids_by_frame(read, fast_preset().targets)
             planned, _ = targets_of(ids_read, config, sequence.name)
             truth, moving = frame_truth(exact_sequence, ground_truth, true_poses, frames)
             errors = box_errors(records, ground_truth, true_poses, sequence.image_size[0])

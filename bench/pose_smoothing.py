@@ -24,9 +24,8 @@ import argparse
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from vsrd.autolabel.pose_smoothing import smoothed_cam_to_world
+from vsrd.autolabel.pose_smoothing import pose_differences, smoothed_cam_to_world
 from vsrd.data.synthetic_noise import perturbed_poses
 
 RATE = 10.0
@@ -80,9 +79,8 @@ def jittered(poses: np.ndarray, metres: float, degrees: float, seed: int) -> np.
 
 def differences(poses: np.ndarray, truth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per frame: position (cm) and rotation (degrees) difference."""
-    position = 100 * np.linalg.norm(poses[:, :3, 3] - truth[:, :3, 3], axis=1)
-    relative = np.einsum("nji,njk->nik", truth[:, :3, :3], poses[:, :3, :3])
-    return position, np.degrees(np.linalg.norm(Rotation.from_matrix(relative).as_rotvec(), axis=1))
+    metres, degrees = pose_differences(poses, truth)
+    return 100 * metres, degrees
 
 
 def main() -> None:

@@ -8,10 +8,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from vsrd.autolabel.config import RobustConfig, robust_preset
-from vsrd.autolabel.pose_smoothing import smooth_sequence_poses, smoothed_cam_to_world
+from vsrd.autolabel.pose_smoothing import pose_differences, smooth_sequence_poses, smoothed_cam_to_world
 from vsrd.autolabel.run import as_labeled
 from vsrd.data.sequence import Frame, Sequence
 from vsrd.data.synthetic_noise import perturbed_poses
@@ -39,10 +38,8 @@ def jittered(poses: np.ndarray, metres: float, degrees: float, seed: int = 0) ->
 
 def errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """Mean position (m) and rotation (degrees) error."""
-    position = np.linalg.norm(poses[:, :3, 3] - truth[:, :3, 3], axis=1)
-    relative = np.einsum("nji,njk->nik", truth[:, :3, :3], poses[:, :3, :3])
-    return float(position.mean()), float(np.degrees(np.linalg.norm(
-        Rotation.from_matrix(relative).as_rotvec(), axis=1)).mean())
+    metres, degrees = pose_differences(poses, truth)
+    return float(metres.mean()), float(degrees.mean())
 
 
 def test_a_smooth_drive_stays_where_it_is():

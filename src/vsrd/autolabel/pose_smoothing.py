@@ -99,10 +99,21 @@ _SMOOTHED: dict[tuple, np.ndarray] = {}
 run reads the sequence through :func:`smooth_sequence_poses`."""
 
 
+def pose_differences(poses: np.ndarray, reference: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per frame, how far (N, 4, 4) ``poses`` are from ``reference``: camera centre distance
+    (metres, (N,)) and relative rotation angle (degrees, (N,)).
+
+    >>> turned = np.eye(4)[None].copy(); turned[0, :3, :3] = Rotation.from_euler("z", 2, degrees=True).as_matrix()
+    >>> [float(np.round(d[0], 6)) for d in pose_differences(turned, np.eye(4)[None])]
+    [0.0, 2.0]
+    """
+    metres = np.linalg.norm(poses[:, :3, 3] - reference[:, :3, 3], axis=1)
+    relative = np.einsum("nji,njk->nik", reference[:, :3, :3], poses[:, :3, :3])
+    return metres, np.degrees(np.linalg.norm(Rotation.from_matrix(relative).as_rotvec(), axis=1))
+
+
 def _log_change(name: str, half_window: int, poses: np.ndarray, smoothed: np.ndarray) -> None:
-    moved = np.linalg.norm(smoothed[:, :3, 3] - poses[:, :3, 3], axis=1)
-    turned = np.degrees(np.linalg.norm(Rotation.from_matrix(
-        np.einsum("nji,njk->nik", poses[:, :3, :3], smoothed[:, :3, :3])).as_rotvec(), axis=1))
+    moved, turned = pose_differences(smoothed, poses)
     log.info("%s: poses smoothed over %d frames each side: moved by %.1f cm and %.3f degrees on "
              "average (at most %.1f cm, %.3f degrees)", name, half_window,
              100 * moved.mean(), turned.mean(), 100 * moved.max(), turned.max())
