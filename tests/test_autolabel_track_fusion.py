@@ -270,3 +270,51 @@ def test_a_folder_fitted_with_other_pose_smoothing_is_not_fused_by_other_poses(t
     with pytest.raises(DataError, match="pose_smoothing_frames=3, but this run smooths the poses with 0"):
         label_sequence(sequence, out, config, progress=False)  # resumed without smoothing
     assert label_sequence(sequence, out, smoothing, progress=False).fused  # the same setting fuses
+
+
+def _without_car_in_target(out, sequence, target, instance):
+    """Target ``target``'s record and own labels as if ``instance`` had no mask in its group."""
+    path = target_record_path(out, sequence.name, target)
+    record = json.loads(path.read_text())
+    keep = [i for i, box in enumerate(record["boxes"]) if box["instance_id"] != instance]
+    record["boxes"] = [record["boxes"][i] for i in keep]
+    for frame in record["group_frames"]:
+        labels = read_kitti_labels(label_path(out, sequence.name, frame, PER_TARGET_LABELS))
+        write_kitti_labels(label_path(out, sequence.name, frame, PER_TARGET_LABELS), [labels[i] for i in keep])
+        record["label_instance_ids"][str(frame)] = [record["label_instance_ids"][str(frame)][i] for i in keep]
+    path.write_text(json.dumps(record))
+
+
+def _repaint(sequence, frames, instance, value):
+    """Give ``instance``'s pixels of ``frames`` the KITTI-360 value ``value`` (another car's id:
+    merged into it; 7000, a road value: missed)."""
+    from PIL import Image
+
+    for frame in frames:
+        path = sequence.frame(frame).instance_path
+        values = np.array(Image.open(path))
+        values[values == instance] = value
+        Image.fromarray(values).save(path)
+
+
+@pytest.mark.parametrize("merged", [True, False])
+def test_merged_fill_labels_a_parked_car_merged_into_a_nearer_ones_mask(sequence, tmp_path, merged):
+    out = tmp_path / "out"
+    _write_records(out, sequence)
+    # Car 26008 has no mask of its own in target 16's frames (13-19): its pixels carry the id of
+    # the nearer car 26003 there (merged), or are not a car's at all (missed).
+    _without_car_in_target(out, sequence, 16, 26008)
+    _repaint(sequence, GROUPS[16], 26008, 26003 if merged else 7000)
+    plain = fuse_sequence_labels(sequence, out)
+    assert "merged_fill_frames" not in plain
+    assert all(len(read_kitti_labels(label_path(out, sequence.name, f))) == 1 for f in GROUPS[16])
+    summary = fuse_sequence_labels(sequence, out, merged_fill=0.5)
+    filled = list(GROUPS[16]) if merged else []
+    assert summary["merged_fill_frames"] == ({"26008": filled} if merged else {})
+    for frame in GROUPS[16]:
+        labels = _by_depth(read_kitti_labels(label_path(out, sequence.name, frame)))
+        assert len(labels) == (2 if merged else 1), frame
+        if merged:  # the fused box of targets 2 and 9, carried into the frame
+            assert np.allclose(labels[1].centre, _true_box(scene.CARS[1], frame)[0], atol=1e-4)
+    # The frames where 26008 has its own labels are unchanged.
+    assert all(len(read_kitti_labels(label_path(out, sequence.name, f))) == 2 for f in range(13))

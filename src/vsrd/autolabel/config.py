@@ -570,6 +570,13 @@ class RobustConfig:
     labels every frame of those targets, the moving boxes' frames too (0.5 in ``robust``: the
     motion model calls a parked car moving in a few targets on noisy masks; segmenter + pose,
     five draws, 89.5 -> 90.9). 0: a moving box always keeps its own labels."""
+    track_fusion_merged_fill: float = 0.0
+    """With fusion: a parked car is also labeled, with its fused box, in the labeled frames where
+    it has no mask but its box lies at least a quarter outside the nearer labels' 2D boxes and
+    at least this share of that part is covered by those nearer cars' masks: the segmenter
+    merged it into a neighbour's id there (:mod:`vsrd.autolabel.merged_fill`; a car hidden
+    behind nearer cars lies within their boxes and stays unlabeled). 0 = off (the paper labels a
+    car only where its mask is)."""
 
 
 @dataclass(frozen=True)

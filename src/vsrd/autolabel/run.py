@@ -321,4 +321,5 @@ def fuse_labels(sequence: Sequence, out: Path, config: AutolabelConfig) -> dict:
     sequence = as_labeled(sequence, config)
     mask_fit = TrackMaskFit(sequence, config) if robust.track_fusion == "medoid-masks" else None
     return fuse_sequence_labels(sequence, out, robust.track_fusion_confidence,
-                                config.optim.projection_near, mask_fit, robust.track_fusion_moving_vote)
+                                config.optim.projection_near, mask_fit, robust.track_fusion_moving_vote,
+                                robust.track_fusion_merged_fill, config.targets.min_box_side)

@@ -42,6 +42,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from vsrd.autolabel.merged_fill import merged_fill_labels
 from vsrd.autolabel.outputs import label_path, target_record_path
 from vsrd.conventions import CAR
 from vsrd.data.kitti_labels import (
@@ -209,12 +210,13 @@ def fused_frame_labels(
     confidence: str = "own",
     near: float = 0.1,
     moving_vote: float = 0.0,
-) -> dict[int, list[KittiObject]]:
+) -> dict[int, list[tuple[int, KittiObject]]]:
     """The labels of ``record``'s group frames: its own labels (``per_target``, by frame, the
     lines in the order of ``record.label_instance_ids``) with each fused instance's line
     replaced by the fused box carried into that frame (left out where it does not project
     into the frame, as the targets' labels are); a moving box keeps its line unless its car is
-    parked by ``moving_vote`` (:meth:`FusedBox.parked_by_vote`)."""
+    parked by ``moving_vote`` (:meth:`FusedBox.parked_by_vote`). Each label comes with its
+    instance id."""
     labels = {}
     for frame in record.group_frames:
         own = dict(zip(record.label_instance_ids.get(frame, []), per_target.get(frame, [])))
@@ -227,7 +229,7 @@ def fused_frame_labels(
                 label = carried_label(winner, records_by_frame[winner.box.target_frame], sequence,
                                       frame, confidence, near)
             if label is not None:
-                objects.append(label)
+                objects.append((box.instance_id, label))
         labels[frame] = objects
     return labels
 
@@ -252,12 +254,15 @@ def carried_label(fused: FusedBox, owner: TargetRecord, sequence: Sequence, fram
 
 
 def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own", near: float = 0.1,
-                         mask_fit: MaskFit | None = None, moving_vote: float = 0.0) -> dict:
+                         mask_fit: MaskFit | None = None, moving_vote: float = 0.0,
+                         merged_fill: float = 0.0, merged_fill_min_height: float = 0.0) -> dict:
     """Fuse the labeled targets of ``sequence`` in ``out``: read every target record and its
     own labels (``OUT/labels_per_target``), write ``OUT/labels`` for every group frame and the
     summary ``OUT/fusion/<sequence>.json``; returns the summary. ``mask_fit``: score the
     candidates against the cars' masks too (``"medoid-masks"``); ``moving_vote``: see
-    :meth:`FusedBox.parked_by_vote`. Raises :class:`DataError` for
+    :meth:`FusedBox.parked_by_vote`; ``merged_fill`` > 0: label parked cars in the frames where
+    their masks were merged into a nearer car's too (:func:`vsrd.autolabel.merged_fill.merged_fill_labels`,
+    labels at least ``merged_fill_min_height`` pixels high). Raises :class:`DataError` for
     a record written before fusion existed (no ``label_instance_ids``)."""
     out = Path(out)
     folder = target_record_path(out, sequence.name, 0).parent
@@ -268,14 +273,27 @@ def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own",
                             "track fusion); relabel this folder with --overwrite")
     fused = fuse_boxes(records, sequence, mask_fit)
     by_frame = {record.target_frame: record for record in records}
+    labels: dict[int, list[tuple[int, KittiObject]]] = {}
     for record in records:
         per_target = {}
         for frame in record.group_frames:
             path = label_path(out, sequence.name, frame, PER_TARGET_LABELS)
             per_target[frame] = read_kitti_labels(path) if path.is_file() else []
-        for frame, objects in fused_frame_labels(record, per_target, fused, sequence, by_frame,
-                                                 confidence, near, moving_vote).items():
-            write_kitti_labels(label_path(out, sequence.name, frame), objects)
+        labels.update(fused_frame_labels(record, per_target, fused, sequence, by_frame,
+                                         confidence, near, moving_vote))
+    filled: dict[int, list[int]] = {}
+    if merged_fill > 0:
+        parked = [i for i, f in sorted(fused.items()) if f.moving_boxes == 0 or f.parked_by_vote(moving_vote)]
+        filled = merged_fill_labels(
+            labels, parked,
+            lambda instance, frame: carried_label(fused[instance], by_frame[fused[instance].box.target_frame],
+                                                  sequence, frame, confidence, near),
+            lambda frame: sequence.instance_ids(frame)[0], merged_fill, merged_fill_min_height)
+        log.info("%s: %d parked cars labeled in %d frames where their masks were merged into a "
+                 "nearer car's (merged_fill=%g)", sequence.name, len({i for f in filled.values() for i in f}),
+                 len(filled), merged_fill)
+    for frame, objects in labels.items():
+        write_kitti_labels(label_path(out, sequence.name, frame), [label for _, label in objects])
     summary = {
         "sequence": sequence.name,
         "targets": len(records),
@@ -287,6 +305,10 @@ def fuse_sequence_labels(sequence: Sequence, out: Path, confidence: str = "own",
                                "agreement": f.agreement,
                                **({} if f.mask_fit is None else {"mask_fit": f.mask_fit})}
                       for i, f in sorted(fused.items())},
+        **({} if merged_fill <= 0 else {
+            "merged_fill": merged_fill,
+            "merged_fill_frames": {str(i): sorted(f for f, ids in filled.items() if i in ids)
+                                   for i in sorted({i for ids in filled.values() for i in ids})}}),
     }
     write_text_atomic(out / "fusion" / f"{sequence.name}.json", json.dumps(summary, indent=1))
     low = sorted(i for i, f in fused.items() if f.agreement is not None and f.agreement < 0.5)
