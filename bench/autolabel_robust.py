@@ -183,6 +183,9 @@ CONFIGS = {
     # merged into a nearer car's (RobustConfig.track_fusion_merged_fill, fusion only).
     **{f"new+merged{k}": (lambda k=k: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
         robust_preset().robust, track_fusion_merged_fill=k / 10))) for k in (3, 5, 7)},
+    # ... and merged neighbours split before planning (RobustConfig.merge_max_gap; off in robust).
+    **{f"new+mergerep{k}": (lambda k=k: dataclasses.replace(robust_preset(), robust=dataclasses.replace(
+        robust_preset().robust, merge_max_gap=k))) for k in (2, 4)},
     # The lead's round of 2026-12-22 (late morning): robust keeping mask pieces down to 2 % of the
     # largest, any shape; then pieces of 2-20 % only where upright (RobustConfig.mask_upright_piece_* defaults).
     "new+pieces0.02": lambda: dataclasses.replace(robust_preset(), robust=dataclasses.replace(

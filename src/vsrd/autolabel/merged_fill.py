@@ -78,6 +78,19 @@ def merged_share(
     return unexplained / free.size, covered / unexplained
 
 
+def present_ids(ids: np.ndarray) -> set[int]:
+    """The values of an (H, W) id map (a count per value: many times faster than sorting).
+
+    >>> sorted(present_ids(np.array([[0, 26003], [26003, 7]])))
+    [0, 7, 26003]
+    """
+    if ids.size == 0:
+        return set()
+    if ids.min() < 0 or ids.max() > 10_000_000:
+        return set(np.unique(ids).tolist())
+    return set(np.flatnonzero(np.bincount(ids.ravel())).tolist())
+
+
 CarriedLabel = Callable[[int, int], KittiObject | None]
 """``(instance_id, frame) -> label``: a fused car's box carried into a frame (None where it does
 not project into it)."""
@@ -111,22 +124,29 @@ def merged_fill_labels(
         candidates = [i for i in fused_ids if i not in present]
         if not candidates:
             continue
-        ids = frame_masks(frame)
-        with_mask = set(np.unique(ids).tolist())
+        carried_here = {}
         for instance in candidates:
-            if instance in with_mask:
-                continue
             label = carried(instance, frame)
-            if label is None or label.box2d[3] - label.box2d[1] < min_height_px:
+            if label is not None and label.box2d[3] - label.box2d[1] >= min_height_px:
+                carried_here[instance] = label
+        if not carried_here:
+            continue
+        ids = frame_masks(frame)
+        with_mask = present_ids(ids)
+        for instance, label in carried_here.items():
+            if instance in with_mask:
                 continue
             nearer = [(i, other) for i, other in labels[frame] if other.location[2] < label.location[2]]
             if not nearer:
                 continue
-            car_pixels = np.isin(ids, [i for i, _ in nearer])
+            car_pixels = np.zeros(ids.shape, dtype=bool)  # only the box's crop is read
+            x1, y1 = max(int(label.box2d[0]), 0), max(int(label.box2d[1]), 0)
+            x2, y2 = int(np.ceil(label.box2d[2])) + 1, int(np.ceil(label.box2d[3])) + 1
+            car_pixels[y1:y2, x1:x2] = np.isin(ids[y1:y2, x1:x2], [i for i, _ in nearer])
             unexplained, covered = merged_share(label.box2d, [other.box2d for _, other in nearer],
                                                 car_pixels)
             if unexplained >= MIN_UNEXPLAINED and covered >= min_covered:
                 added.setdefault(frame, []).append(instance)
         for instance in added.get(frame, []):
-            labels[frame].append((instance, carried(instance, frame)))
+            labels[frame].append((instance, carried_here[instance]))
     return added
