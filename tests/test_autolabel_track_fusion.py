@@ -179,6 +179,8 @@ def test_robust_fuses_and_the_paper_does_not():
     assert robust_preset().robust.track_fusion == "medoid-masks"
     assert paper_preset().robust.track_fusion == "none"
     assert robust_preset().robust.min_sources == 8 and paper_preset().robust.min_sources == 0
+    assert robust_preset().robust.track_fusion_merged_fill == 0.5
+    assert paper_preset().robust.track_fusion_merged_fill == 0.0
 
 
 def test_a_record_from_before_fusion_is_refused_by_name(sequence, tmp_path):

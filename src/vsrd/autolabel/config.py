@@ -734,7 +734,10 @@ def robust_preset() -> AutolabelConfig:
     :mod:`vsrd.autolabel.pose_smoothing`: per-frame jitter about threefold smaller; pose noise
     alone 96.5 / 85.3 -> 99.6 / 97.1 on two draws, segmenter + pose 89.5 -> 89.9 over five
     draws against exact 96.8, unchanged; it bends a sharp turn's poses by up to 0.8-1.9
-    degrees where accurate poses need none: lower it or set 0 there).
+    degrees where accurate poses need none: lower it or set 0 there), and a parked car also
+    labeled where the segmenter merged its mask into a nearer car's (``track_fusion_merged_fill=0.5``,
+    :mod:`vsrd.autolabel.merged_fill`: segmenter + pose over five draws 89.9 -> 90.8, Hard
+    +2.0, exact data unchanged on both streets).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
@@ -747,7 +750,7 @@ def robust_preset() -> AutolabelConfig:
         mask_piece_fraction=0.2, mask_upright_piece_fraction=0.02, merge_overlap=0.5,
         track_fill_any_frame=True,
         confidence_view_reduction="median", track_fusion="medoid-masks", min_sources=8,
-        track_fusion_moving_vote=0.5, pose_smoothing_frames=12,
+        track_fusion_moving_vote=0.5, pose_smoothing_frames=12, track_fusion_merged_fill=0.5,
     ))
 
 
