@@ -71,3 +71,17 @@ def test_the_per_car_cell_counts_hits_and_unpaired_frames() -> None:
     assert percar.cell(pairs) == "2/5 0.32 u2@12-14"
     assert percar.cell([(3, 0.9)]) == "1/1 0.90 u0"
     assert percar.cell([]) == "-"
+
+
+def test_added_labels_are_the_new_lines_each_with_its_best_ground_truth_overlap() -> None:
+    import autolabel_robust_added as added
+    from vsrd.data.kitti_labels import KittiObject
+
+    def car(x: float, z: float) -> KittiObject:
+        return KittiObject("Car", 0.0, 0, 0.0, (0, 0, 10, 10), (1.5, 1.8, 4.0), (x, 1.5, z), 0.0, 0.5)
+
+    base, other = [car(0.0, 10.0)], [car(0.0, 10.0), car(5.0, 20.0)]
+    assert added.added_lines(base, other) == [other[1]]
+    assert added.best_overlap(other[1], [car(5.0, 20.0), car(0.0, 10.0)]) == pytest.approx(1.0)
+    assert added.best_overlap(other[1], [car(0.0, 10.0)]) == 0.0
+    assert added.best_overlap(other[1], []) == 0.0

@@ -737,7 +737,7 @@ def robust_preset() -> AutolabelConfig:
     degrees where accurate poses need none: lower it or set 0 there), and a parked car also
     labeled where the segmenter merged its mask into a nearer car's (``track_fusion_merged_fill=0.5``,
     :mod:`vsrd.autolabel.merged_fill`: segmenter + pose over five draws 89.9 -> 90.8, Hard
-    +2.0, exact data unchanged on both streets).
+    +1.8, exact data unchanged on both streets).
     Not the default: in the per-piece bench only the confidence gained on noisy data without a
     loss on exact data."""
     fast = fast_preset()
