@@ -3,18 +3,20 @@
 A segmenter that merges two touching cars gives the farther one's pixels to the nearer one's
 id: the far car has no mask of its own in that frame, so no group holds it there and it goes
 unlabeled, however well its fused box (:mod:`vsrd.autolabel.track_fusion`) is known from the
-frames where it was seen alone (bench/autolabel_robust.md: one car of the bench street merged
-in 8-9 of its 9 Easy frames). Filling every frame of the car's track labels it behind nearer
+frames where it was seen alone (bench/autolabel_robust.md: 7-14 Easy car-frames a noise draw
+unlabeled on the bench street, 1 on exact data). Filling every frame of the car's track labels it behind nearer
 cars as well, where it is hidden and no ground truth holds it; a 2D box test cannot tell the
 two apart, since a nearer car's box covers the far car in both.
 
 The masks can: where the far car is hidden, the nearer car's mask lies within the nearer car's
 own box; where it was merged, the far car's visible pixels lie *outside* every nearer label's
-2D box and still carry a car id. :func:`merged_share` measures that, and
+2D box and still carry a nearer car's id. :func:`merged_share` measures that, and
 :func:`merged_fill_labels` adds the fused box to each labeled frame where the car has no mask
 and label of its own, its projected 2D box lies in good part outside the nearer labels'
-boxes, and that part is mostly those nearer cars' mask pixels. With ``RobustConfig.merged_fill`` 0 (the default:
-the paper labels a car only where its mask is) nothing is added.
+boxes, and that part is mostly those nearer cars' mask pixels. With
+``RobustConfig.track_fusion_merged_fill`` 0 (the default: the paper labels a car only where its
+mask is) nothing is added; ``robust`` uses 0.5 (segmenter + pose, five noise draws: static Easy
+BEV@0.5 89.9 -> 90.8, exact data unchanged). A label added is only as good as the fused box.
 
 Boxes (x1, y1, x2, y2) pixels; depths metres along the camera's z axis.
 """
