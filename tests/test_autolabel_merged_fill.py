@@ -56,8 +56,8 @@ def test_a_car_with_its_own_mask_or_too_small_is_not_filled():
 
 
 def test_merged_share_counts_the_part_outside_nearer_boxes():
-    pixels = np.zeros((10, 20), bool)
-    pixels[0:10, 10:15] = True
-    unexplained, covered = merged_share((0, 0, 20, 10), [(0, 0, 10, 10)], pixels, margin_px=0)
+    ids = np.zeros((10, 20), np.int64)
+    ids[0:10, 10:15] = 1
+    unexplained, covered = merged_share((0, 0, 20, 10), [(0, 0, 10, 10)], ids, [1], margin_px=0)
     assert unexplained == 0.5 and covered == 0.5
-    assert merged_share((25, 0, 30, 10), [], pixels) == (0.0, 0.0)  # outside the image
+    assert merged_share((25, 0, 30, 10), [], ids, [1]) == (0.0, 0.0)  # outside the image

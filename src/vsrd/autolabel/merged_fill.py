@@ -37,7 +37,8 @@ car is behind them (hidden, or seen too little to tell)."""
 def merged_share(
     box: tuple[float, float, float, float],
     nearer: list[tuple[float, float, float, float]],
-    car_pixels: np.ndarray,
+    ids: np.ndarray,
+    nearer_ids: list[int],
     margin_px: float = 2.0,
 ) -> tuple[float, float]:
     """How much of ``box`` no nearer label explains, and how much of that the nearer cars'
@@ -47,22 +48,24 @@ def merged_share(
         box: the car's projected 2D box (clipped to the image), pixels.
         nearer: 2D boxes of the labels nearer to the camera in the same frame, each grown by
             ``margin_px`` before use.
-        car_pixels: (H, W) bool, the pixels of the nearer labeled cars' masks.
+        ids: (H, W) int instance ids of the frame (0 = none).
+        nearer_ids: the instance ids of those nearer labels: their mask pixels are the ones
+            counted as covering.
 
     Returns:
         ``(unexplained, covered)``: the share of the box's pixels outside every nearer box, and
-        the share of those that are ``car_pixels`` (0 where there are none).
+        the share of those that belong to a nearer car's mask (0 where there are none).
 
-    >>> pixels = np.zeros((10, 20), bool); pixels[2:8, 0:16] = True   # a mask holding two cars
-    >>> merged_share((8, 2, 16, 8), [(0, 2, 8, 8)], pixels, margin_px=0)   # far car merged in
+    >>> ids = np.zeros((10, 20), int); ids[2:8, 0:16] = 1             # a mask holding two cars
+    >>> merged_share((8, 2, 16, 8), [(0, 2, 8, 8)], ids, [1], margin_px=0)   # far car merged in
     (1.0, 1.0)
-    >>> merged_share((8, 2, 16, 8), [(0, 2, 8, 8)], pixels)            # 2 of its 8 columns in the margin
+    >>> merged_share((8, 2, 16, 8), [(0, 2, 8, 8)], ids, [1])         # 2 of its 8 columns in the margin
     (0.75, 1.0)
-    >>> pixels[2:8, 8:16] = False                                      # far car hidden instead
-    >>> merged_share((4, 2, 8, 8), [(0, 2, 8, 8)], pixels)
+    >>> ids[2:8, 8:16] = 0                                            # far car hidden instead
+    >>> merged_share((4, 2, 8, 8), [(0, 2, 8, 8)], ids, [1])
     (0.0, 0.0)
     """
-    height, width = car_pixels.shape
+    height, width = ids.shape
     x1, y1 = max(int(np.floor(box[0])), 0), max(int(np.floor(box[1])), 0)
     x2, y2 = min(int(np.ceil(box[2])), width), min(int(np.ceil(box[3])), height)
     if x2 <= x1 or y2 <= y1:
@@ -76,7 +79,7 @@ def merged_share(
     unexplained = int(free.sum())
     if unexplained == 0:
         return 0.0, 0.0
-    covered = int(car_pixels[y1:y2, x1:x2][free].sum())
+    covered = int(np.isin(ids[y1:y2, x1:x2][free], nearer_ids).sum())
     return unexplained / free.size, covered / unexplained
 
 
@@ -141,12 +144,8 @@ def merged_fill_labels(
             nearer = [(i, other) for i, other in labels[frame] if other.location[2] < label.location[2]]
             if not nearer:
                 continue
-            car_pixels = np.zeros(ids.shape, dtype=bool)  # only the box's crop is read
-            x1, y1 = max(int(label.box2d[0]), 0), max(int(label.box2d[1]), 0)
-            x2, y2 = int(np.ceil(label.box2d[2])) + 1, int(np.ceil(label.box2d[3])) + 1
-            car_pixels[y1:y2, x1:x2] = np.isin(ids[y1:y2, x1:x2], [i for i, _ in nearer])
             unexplained, covered = merged_share(label.box2d, [other.box2d for _, other in nearer],
-                                                car_pixels)
+                                                ids, [i for i, _ in nearer])
             if unexplained >= MIN_UNEXPLAINED and covered >= min_covered:
                 added.setdefault(frame, []).append(instance)
         for instance in added.get(frame, []):

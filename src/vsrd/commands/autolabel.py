@@ -92,12 +92,13 @@ class Autolabel:
     slower on more threads; use more processes, torchrun or --shard, for more cores)."""
     overwrite: bool = False
     """Delete this output folder's earlier autolabel outputs (config.json, run.json, labels/,
-    targets/, and with track fusion labels_per_target/ and fusion/) and start afresh; without it a folder made with another configuration or
-    --frames is refused (a matching one resumes)."""
+    targets/, and with track fusion labels_per_target/ and fusion/) and start afresh; without
+    it a folder made with another configuration or --frames is refused (a matching one
+    resumes)."""
     config: AutolabelPreset = field(default_factory=fast_preset)  # type: ignore[valid-type]
-    """Labeling configuration: a preset subcommand (fast, paper, quick, robust; default fast) whose fields
-    can all be overridden, e.g. `quick --config.optim.steps 10` (the preset name is given after
-    the options above)."""
+    """Labeling configuration: a preset subcommand (fast, paper, quick, robust; default fast)
+    whose fields can all be overridden, e.g. `quick --config.optim.steps 10` (the preset name is
+    given after the options above)."""
 
     def run(self) -> None:
         from vsrd.autolabel.run import label_sequence, restrict_frames
